@@ -1,0 +1,18 @@
+# The two commands of the README: `make demo` and `make test`. Both set up .venv first.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PYTEST_ARGS ?=
+
+.PHONY: setup test demo lock clean
+
+setup:
+	@scripts/setup.sh
+
+test: setup
+	@scripts/ros_sandbox.sh $(PY) -m pytest test $(PYTEST_ARGS)
+
+lock:
+	$(PY) -m pip freeze --exclude-editable | { echo "# The full resolved set (pip freeze of a fresh install of requirements-dev.txt), used as"; echo "# constraints by scripts/setup.sh. Regenerate with: make lock"; cat; } > requirements.lock
+
+clean:
+	rm -rf $(VENV) build install log .pytest_cache

@@ -1,0 +1,47 @@
+"""ament_python package definition for trpl_ros (Jazzy template)."""
+
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "trpl_ros"
+
+
+def tree(folder):
+    """Data-file entries installing ``folder`` (recursively) under ``share/trpl_ros/``."""
+    entries = []
+    for root, _dirs, files in os.walk(folder):
+        paths = [os.path.join(root, f) for f in files if not f.endswith((".pyc", "~"))]
+        if paths:
+            entries.append((os.path.join("share", PACKAGE, root), paths))
+    return entries
+
+
+# Console scripts: every ROS node and command-line tool; `ros2 run trpl_ros <name>` finds them
+# under <prefix>/lib/trpl_ros (setup.cfg).
+CONSOLE_SCRIPTS = [
+]
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
+    package_data={PACKAGE: ["sim/assets/*.xml", "sim/assets/**/*.xml"]},
+    include_package_data=True,
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+        *tree("config"),
+        *tree("msg_schemas"),
+        *tree("launch"),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="trpl_ros maintainers",
+    maintainer_email="maintainers@trpl-ros.org",
+    description="TRPL and MP3 on a simulated Franka Panda, as ROS 2 Jazzy nodes",
+    license="MIT",
+    tests_require=["pytest"],
+    entry_points={"console_scripts": CONSOLE_SCRIPTS},
+)
