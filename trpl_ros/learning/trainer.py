@@ -1,0 +1,338 @@
+"""The on-policy training loop: collect -> update -> log -> checkpoint -> evaluate.
+
+Extension happens through callbacks (objects with ``on_train_start(trainer)``,
+``on_iteration_end(trainer, metrics)`` and ``on_train_end(trainer)``; returning False from
+``on_iteration_end`` stops training). Logging and checkpointing are such callbacks.
+
+Reproducibility: every iteration resets the environments with seeds derived from
+(seed, iteration), so episodes never cross iterations and a checkpoint (weights, normalizer
+statistics, optimizer moments, the torch generator that draws actions and minibatches) fully
+determines the rest of the run: resuming at iteration i reproduces the uninterrupted run.
+Episodes still running when an iteration ends are bootstrapped with V(s_T).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import trpl_ros.learning.envs  # noqa: F401  (registers the built-in test problems)
+from trpl_ros.learning.algorithms import (OnPolicyBatch, RewardScaler, gae, make_optimizers,
+                                          policy_update)
+from trpl_ros.learning.checkpoint import (CheckpointError, load_checkpoint, load_module, load_optimizer,
+                                          module_tensors, optimizer_tensors, save_checkpoint)
+from trpl_ros.learning.config import ExperimentConfig, from_dict, to_dict
+from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
+from trpl_ros.learning.policy import (GaussianPolicy, ValueNetwork, gaussian_entropy_nats,
+                                      gaussian_log_prob, gaussian_sample)
+
+_COLLECT, _EVAL = 0, 1
+
+
+def derived_seeds(seed: int, *keys: int, n: int) -> list[int]:
+    """``n`` independent 31-bit seeds for the stream (seed, *keys) (numpy SeedSequence)."""
+    return [int(s) for s in np.random.SeedSequence([seed, *keys]).generate_state(n) % (2 ** 31)]
+
+
+def make_vector_env(env_id: str, num_envs: int, kwargs: dict | None = None) -> gym.vector.VectorEnv:
+    """A ``SyncVectorEnv`` of ``num_envs`` copies of ``env_id`` that reset in the same step."""
+    if env_id not in gym.registry:
+        raise ValueError(f"env.id: unknown Gymnasium environment {env_id!r} (is the module that "
+                         f"registers it imported? trpl_ros/Panda* ids come with 'import trpl_ros.sim')")
+    envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync",
+                        vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
+                        **(kwargs or {}))
+    if not isinstance(envs.single_action_space, gym.spaces.Box) or len(envs.single_action_space.shape) != 1:
+        raise ValueError(f"env.id: {env_id} needs a 1-D Box action space, got {envs.single_action_space}")
+    if not isinstance(envs.single_observation_space, gym.spaces.Box) or len(envs.single_observation_space.shape) != 1:
+        raise ValueError(f"env.id: {env_id} needs a 1-D Box observation space, got {envs.single_observation_space}")
+    return envs
+
+
+def _episode_success(info: dict, i: int) -> Optional[bool]:
+    final = info.get("final_info", {})
+    if "is_success" in final and final.get("_is_success", np.ones(i + 1, bool))[i]:
+        return bool(final["is_success"][i])
+    return None
+
+
+class Trainer:
+    """Owns the environments, networks, optimizers and RNG of one run.
+
+    Parameters
+    ----------
+    cfg : ExperimentConfig
+    callbacks : sequence of callbacks, optional
+        Extra callbacks, run after the built-in CSV / TensorBoard / checkpoint / progress ones.
+    default_callbacks : bool
+        If False, only ``callbacks`` run (nothing is written to disk unless they write it).
+    """
+
+    def __init__(self, cfg: ExperimentConfig, callbacks: Sequence[Any] = (), default_callbacks: bool = True):
+        self.cfg = cfg
+        t, a = cfg.trainer, cfg.algorithm
+        if t.samples_per_iteration % cfg.env.num_envs:
+            raise ValueError(f"trainer.samples_per_iteration: expected a multiple of env.num_envs "
+                             f"({cfg.env.num_envs}), got {t.samples_per_iteration}")
+        if a.surrogate not in ("ppo", "trpl"):
+            raise ValueError(f"algorithm.surrogate: expected 'ppo' or 'trpl', got {a.surrogate!r}")
+        torch.set_num_threads(t.torch_threads)
+        torch.manual_seed(cfg.seed)
+        self.envs = make_vector_env(cfg.env.id, cfg.env.num_envs, cfg.env.kwargs)
+        self.eval_envs = make_vector_env(cfg.env.id, max(t.eval_episodes, 1), cfg.env.kwargs)
+        obs_dim = self.envs.single_observation_space.shape[0]
+        act_dim = self.envs.single_action_space.shape[0]
+        p = cfg.policy
+        self.policy = GaussianPolicy(obs_dim, act_dim, p.hidden, p.activation, p.cov_type, p.contextual_std,
+                                     p.init_std, p.min_std, p.normalize_obs, p.obs_clip)
+        self.value = ValueNetwork(obs_dim, cfg.value.hidden, cfg.value.activation, p.normalize_obs, p.obs_clip)
+        self.optimizers = make_optimizers(self.policy, self.value, a)
+        self.reward_scaler = RewardScaler(cfg.env.num_envs, a.gamma, a.reward_clip)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.iteration = 0
+        self.env_steps = 0
+        self.best: Optional[list[float]] = None
+        with torch.no_grad():
+            cov = self.policy.distribution(torch.zeros(1, obs_dim))[1]
+            self.initial_entropy = float(gaussian_entropy_nats(cov, self.policy.diag).mean())
+        self.out_dir = Path(t.out_dir)
+        self.callbacks: list[Any] = []
+        if default_callbacks:
+            self.callbacks.append(CsvLogger(self.out_dir / "progress.csv"))
+            if t.tensorboard:
+                self.callbacks.append(TensorBoardLogger(self.out_dir / "tb"))
+            self.callbacks += [CheckpointCallback(), ProgressBar(t.progress_bar)]
+        self.callbacks += list(callbacks)
+        low, high = self.envs.single_action_space.low, self.envs.single_action_space.high
+        self._act_low, self._act_high = low.astype(np.float64), high.astype(np.float64)
+
+    # ---------------------------------------------------------------- collection
+    def _env_action(self, actions: torch.Tensor) -> np.ndarray:
+        # The policy is an unbounded Gaussian; the env sees the action clipped to its box,
+        # the update sees the sampled one (so log-probs stay exact).
+        return np.clip(actions.numpy().astype(np.float64), self._act_low, self._act_high).astype(
+            self.envs.single_action_space.dtype)
+
+    def collect(self) -> tuple[OnPolicyBatch, dict[str, float]]:
+        """Roll out ``samples_per_iteration`` steps; the batch with GAE advantages and stats."""
+        cfg, a = self.cfg, self.cfg.algorithm
+        n_envs = cfg.env.num_envs
+        steps = cfg.trainer.samples_per_iteration // n_envs
+        obs_np, _ = self.envs.reset(seed=derived_seeds(cfg.seed, _COLLECT, self.iteration, n=n_envs))
+        self.reward_scaler.reset()
+        buf: dict[str, list[torch.Tensor]] = {k: [] for k in
+                                              ("obs", "actions", "log_probs", "mean", "cov", "values", "rewards", "dones")}
+        ep_return, ep_length = np.zeros(n_envs), np.zeros(n_envs, dtype=int)
+        returns, lengths, successes = [], [], []
+        for _ in range(steps):
+            obs = torch.as_tensor(obs_np, dtype=torch.float32)
+            self.policy.obs_normalizer.update(obs)
+            self.value.obs_normalizer.update(obs)
+            with torch.no_grad():
+                mean, cov = self.policy.distribution(obs)
+                actions = gaussian_sample(mean, cov, self.policy.diag, self.generator)
+                log_probs = gaussian_log_prob(actions, mean, cov, self.policy.diag)
+                values = self.value(obs)
+            obs_np, reward, terminated, truncated, info = self.envs.step(self._env_action(actions))
+            done = np.logical_or(terminated, truncated)
+            ep_return += reward
+            ep_length += 1
+            rewards = torch.as_tensor(reward, dtype=torch.float32)
+            if a.normalize_rewards:
+                rewards = self.reward_scaler(rewards, torch.as_tensor(done))
+            cut = np.flatnonzero(truncated & ~terminated)
+            if cut.size:
+                final_obs = torch.as_tensor(np.stack(info["final_obs"][cut]), dtype=torch.float32)
+                with torch.no_grad():
+                    rewards[cut] += a.gamma * self.value(final_obs)
+            for i in np.flatnonzero(done):
+                returns.append(ep_return[i])
+                lengths.append(ep_length[i])
+                success = _episode_success(info, i)
+                if success is not None:
+                    successes.append(success)
+            ep_return[done], ep_length[done] = 0.0, 0
+            for key, value in (("obs", obs), ("actions", actions), ("log_probs", log_probs), ("mean", mean),
+                               ("cov", cov), ("values", values), ("rewards", rewards),
+                               ("dones", torch.as_tensor(done))):
+                buf[key].append(value)
+        with torch.no_grad():
+            last_value = self.value(torch.as_tensor(obs_np, dtype=torch.float32))
+        stacked = {k: torch.stack(v) for k, v in buf.items()}
+        advantages, targets = gae(stacked["rewards"], stacked["values"], stacked["dones"], last_value,
+                                  a.gamma, a.gae_lambda)
+        flat = lambda x: x.reshape(steps * n_envs, *x.shape[2:])  # noqa: E731
+        batch = OnPolicyBatch(obs=flat(stacked["obs"]), actions=flat(stacked["actions"]),
+                              log_probs=flat(stacked["log_probs"]), advantages=flat(advantages),
+                              returns=flat(targets), old_mean=flat(stacked["mean"]), old_cov=flat(stacked["cov"]),
+                              values=flat(stacked["values"]))
+        self.env_steps += steps * n_envs
+        stats = {"charts/episodes": float(len(returns))}
+        if returns:
+            stats["charts/episodic_return"] = float(np.mean(returns))
+            stats["charts/episodic_length"] = float(np.mean(lengths))
+        if successes:
+            stats["charts/success_rate"] = float(np.mean(successes))
+        return batch, stats
+
+    # ---------------------------------------------------------------- evaluation
+    @torch.no_grad()
+    def evaluate(self, episodes: Optional[int] = None) -> dict[str, float]:
+        """Mean-action episodes with frozen normalizers; the same reset seeds every call."""
+        n = episodes or self.cfg.trainer.eval_episodes
+        envs = self.eval_envs if n == self.eval_envs.num_envs else make_vector_env(
+            self.cfg.env.id, n, self.cfg.env.kwargs)
+        obs_np, _ = envs.reset(seed=derived_seeds(self.cfg.seed, _EVAL, n=n))
+        running = np.ones(n, bool)
+        ep_return, ep_length = np.zeros(n), np.zeros(n, dtype=int)
+        success = np.full(n, np.nan)
+        while running.any():
+            actions = self.policy.mode(torch.as_tensor(obs_np, dtype=torch.float32))
+            obs_np, reward, terminated, truncated, info = envs.step(self._env_action(actions))
+            ep_return += np.where(running, reward, 0.0)
+            ep_length += running
+            for i in np.flatnonzero(running & (terminated | truncated)):
+                s = _episode_success(info, i)
+                success[i] = np.nan if s is None else float(s)
+                running[i] = False
+        if envs is not self.eval_envs:
+            envs.close()
+        return {"eval/return_mean": float(ep_return.mean()), "eval/return_std": float(ep_return.std()),
+                "eval/length_mean": float(ep_length.mean()),
+                "eval/success_rate": float(np.nanmean(success)) if not np.isnan(success).all() else float("nan")}
+
+    # ---------------------------------------------------------------- loop
+    def entropy_target(self) -> Optional[float]:
+        """beta_i = kappa + (H_0 - kappa) tau^(10 i / N) (thesis Alg. 3), or None if disabled."""
+        a = self.cfg.algorithm
+        if not (a.surrogate == "trpl" and a.entropy_control):
+            return None
+        frac = self.iteration / max(self.cfg.trainer.iterations, 1)
+        return a.target_entropy + (self.initial_entropy - a.target_entropy) * a.entropy_temperature ** (10.0 * frac)
+
+    def train_iteration(self) -> dict[str, float]:
+        """One collect + update (+ evaluation when due); advances ``iteration``."""
+        t0 = time.perf_counter()
+        batch, metrics = self.collect()
+        t1 = time.perf_counter()
+        metrics.update(policy_update(self.policy, self.value, self.optimizers, batch, self.cfg.algorithm,
+                                     self.generator, entropy_target=self.entropy_target()))
+        t2 = time.perf_counter()
+        self.iteration += 1
+        t = self.cfg.trainer
+        if (t.eval_every and self.iteration % t.eval_every == 0) or self.iteration == t.iterations:
+            metrics.update(self.evaluate())
+        metrics["time/collect_steps_per_s"] = len(batch) / max(t1 - t0, 1e-9)
+        metrics["time/update_s"] = t2 - t1
+        return metrics
+
+    def train(self) -> dict[str, float]:
+        """Run until ``trainer.iterations``; returns the last iteration's metrics."""
+        metrics: dict[str, float] = {}
+        for cb in self.callbacks:
+            cb.on_train_start(self)
+        try:
+            while self.iteration < self.cfg.trainer.iterations:
+                metrics = self.train_iteration()
+                stop = False
+                for cb in self.callbacks:
+                    stop |= cb.on_iteration_end(self, metrics) is False
+                if stop:
+                    break
+        finally:
+            for cb in self.callbacks:
+                cb.on_train_end(self)
+        return metrics
+
+    # ---------------------------------------------------------------- checkpoints
+    def is_best(self, metrics: dict[str, float]) -> bool:
+        """Record and report whether this evaluation beats the best (success, then return)."""
+        if "eval/return_mean" not in metrics:
+            return False
+        succ = metrics.get("eval/success_rate", float("nan"))
+        key = [-math.inf if math.isnan(succ) else succ, metrics["eval/return_mean"]]
+        if self.best is None or key > self.best:
+            self.best = key
+            return True
+        return False
+
+    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        tensors = {**module_tensors("policy", self.policy), **module_tensors("value", self.value),
+                   **module_tensors("reward_scaler", self.reward_scaler),
+                   "rng/generator": self.generator.get_state(), "rng/torch": torch.get_rng_state()}
+        groups = {}
+        for name in ("policy", "value"):
+            opt_tensors, groups[name] = optimizer_tensors(f"optim/{name}", getattr(self.optimizers, name))
+            tensors.update(opt_tensors)
+        meta = {"config": to_dict(self.cfg), "iteration": self.iteration, "env_steps": self.env_steps,
+                "best": self.best, "initial_entropy": self.initial_entropy, "optimizer_param_groups": groups}
+        return tensors, meta
+
+    def save(self, path: str | Path) -> Path:
+        """Write the full training state to ``path`` (atomic)."""
+        return save_checkpoint(path, *self.state_tensors())
+
+    def load_state(self, path: str | Path) -> None:
+        """Restore the full training state from checkpoint ``path`` (written by ``save``)."""
+        path = Path(path)
+        tensors, meta = load_checkpoint(path)
+        for key in ("iteration", "env_steps", "optimizer_param_groups"):
+            if key not in meta:
+                raise CheckpointError(f"checkpoint {path}: not a training checkpoint (no '{key}')")
+        load_module("policy", self.policy, tensors, path)
+        load_module("value", self.value, tensors, path)
+        load_module("reward_scaler", self.reward_scaler, tensors, path)
+        for name in ("policy", "value"):
+            try:
+                load_optimizer(f"optim/{name}", getattr(self.optimizers, name), tensors,
+                               meta["optimizer_param_groups"][name])
+            except (KeyError, ValueError, RuntimeError) as err:
+                raise CheckpointError(f"checkpoint {path}: optimizer '{name}' does not match ({err})") from None
+        self.generator.set_state(tensors["rng/generator"])
+        torch.set_rng_state(tensors["rng/torch"])
+        self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])
+        self.best, self.initial_entropy = meta.get("best"), float(meta["initial_entropy"])
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, config_edit: Optional[Callable[[dict], dict]] = None,
+                        **kwargs) -> "Trainer":
+        """A trainer resumed from ``path``, using the checkpoint's config (optionally edited)."""
+        _, meta = load_checkpoint(path)
+        data = meta.get("config")
+        if not isinstance(data, dict):
+            raise CheckpointError(f"checkpoint {path}: no config in metadata")
+        if config_edit is not None:
+            data = config_edit(data)
+        trainer = cls(from_dict(ExperimentConfig, data), **kwargs)
+        trainer.load_state(path)
+        return trainer
+
+    def close(self) -> None:
+        self.envs.close()
+        self.eval_envs.close()
+
+
+class CheckpointCallback:
+    """Writes ``checkpoints/latest.safetensors`` every ``checkpoint_every`` iterations and at
+    the end, and ``checkpoints/best.safetensors`` whenever an evaluation is the best so far."""
+
+    def on_train_start(self, trainer: Trainer) -> None:
+        pass
+
+    def on_iteration_end(self, trainer: Trainer, metrics: dict[str, float]) -> None:
+        directory = trainer.out_dir / "checkpoints"
+        every = trainer.cfg.trainer.checkpoint_every
+        best = trainer.is_best(metrics)
+        if (every and trainer.iteration % every == 0) or trainer.iteration == trainer.cfg.trainer.iterations:
+            trainer.save(directory / "latest.safetensors")
+        if best:
+            trainer.save(directory / "best.safetensors")
+
+    def on_train_end(self, trainer: Trainer) -> None:
+        pass
