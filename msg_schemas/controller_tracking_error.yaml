@@ -1,0 +1,12 @@
+name: controller/tracking_error
+kind: topic
+type: sensor_msgs/msg/JointState
+publishers: [controller_node]
+subscribers: [any]
+rate: once per joint state
+qos: {reliability: best_effort, durability: volatile, history: keep_last, depth: 10}
+joint_names: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5, panda_joint6, panda_joint7]
+fields:
+  header.stamp: {unit: ns, meaning: "stamp of the answered joint state"}
+  position: {size: 7, unit: rad, meaning: "q_des - q"}
+  velocity: {size: 7, unit: rad/s, meaning: "qd_des - qd"}

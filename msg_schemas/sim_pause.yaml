@@ -1,0 +1,7 @@
+name: sim/pause
+kind: service
+type: std_srvs/srv/SetBool
+servers: [sim_node]
+clients: [any]
+fields:
+  request.data: {meaning: "true pauses stepping (realtime: the timer skips; lockstep: arriving commands are held), false resumes"}

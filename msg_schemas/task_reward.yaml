@@ -1,0 +1,10 @@
+name: task/reward
+kind: topic
+type: std_msgs/msg/Float64MultiArray
+publishers: [sim_node]
+subscribers: [planner_node]
+rate: after every control step, before the observation of the next step
+qos: {reliability: reliable, durability: volatile, history: keep_last, depth: 100}
+fields:
+  layout.dim: {meaning: "one dim labelled 'episode:<n>/step:<k>' (k = index of the step taken)"}
+  data: {size: 6, meaning: "[k, reward, terminated (0/1), truncated (0/1), success (0/1), diverged (0/1)]"}

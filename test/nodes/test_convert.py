@@ -1,0 +1,104 @@
+"""Message <-> array conversion and validation (no DDS needed: messages are plain Python objects)."""
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+
+from trpl_ros.nodes import contract, convert
+
+NAMES = contract.joint_names()
+
+
+def test_contract_loads_every_schema_and_types_import():
+    eps = contract.load_contract()
+    for name in ("clock", "joint_states", "joint_commands", "effort_controller/commands",
+                 "planner/joint_trajectory", "task/observation", "task/reward", "learner/episodes",
+                 "learner/policy", "learner/metrics", "sim/reset", "sim/pause", "sim/step"):
+        assert name in eps
+        assert eps[name].msg_class().__name__ == eps[name].type.split("/")[-1]
+    assert NAMES == tuple(f"panda_joint{i}" for i in range(1, 8))
+    assert eps["learner/policy"].qos.durability == "transient_local"
+
+
+def test_contract_rejects_bad_schema(tmp_path):
+    (tmp_path / "a.yaml").write_text("name: x\nkind: topic\ntype: std_msgs/String\n")
+    with pytest.raises(ValueError, match="package/msg/Name"):
+        contract.load_contract(str(tmp_path))
+
+
+def test_stamp_round_trip_is_exact_integer_ns():
+    for t_ns in (0, 1, 999_999_999, 1_000_000_000, 123_456_789_012_345):
+        assert convert.stamp_to_ns(convert.ns_to_stamp(t_ns)) == t_ns
+    with pytest.raises(ValueError, match="t_ns"):
+        convert.ns_to_stamp(-1)
+
+
+def _state(names, effort, frame="episode:2", sec=1, nanosec=5):
+    msg = JointState(name=list(names), effort=list(effort))
+    msg.header.frame_id = frame
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+    return msg
+
+
+def test_reordered_joint_names_are_put_in_contract_order():
+    perm = [3, 0, 6, 1, 5, 2, 4]
+    values = np.arange(7.0) * 1.5
+    msg = _state([NAMES[i] for i in perm], values[perm])
+    s = convert.read_joint_state(msg, "joint_commands", NAMES, fields=("effort",))
+    np.testing.assert_array_equal(s.effort, values)
+    assert (s.stamp_ns, s.episode) == (1_000_000_005, 2)
+
+
+@pytest.mark.parametrize("names,effort,frame,match", [
+    (NAMES, [0.0] * 6, "episode:0", r"joint_commands: expected 7 efforts for panda_joint1\.\.7, got 6; command ignored"),
+    (NAMES, [0.0] * 6 + [float("nan")], "episode:0", r"non-finite efforts \(NaN/inf\) for \['panda_joint7'\]"),
+    (NAMES, [0.0] * 6 + [float("inf")], "episode:0", r"non-finite efforts"),
+    (NAMES[:6] + ("finger",), [0.0] * 7, "episode:0", r"unknown \['finger'\] and missing \['panda_joint7'\]"),
+    (NAMES[:6] + (NAMES[0],), [0.0] * 7, "episode:0", r"duplicate joint names \['panda_joint1'\]"),
+    (NAMES, [0.0] * 7, "world", r"expected header.frame_id 'episode:<n>', got 'world'"),
+])
+def test_bad_joint_messages_give_one_clear_line(names, effort, frame, match):
+    with pytest.raises(convert.Rejected, match=match):
+        convert.read_joint_state(_state(names, effort, frame), "joint_commands", NAMES, fields=("effort",),
+                                 action="command ignored")
+
+
+def test_trajectory_round_trip_exact_and_validation():
+    times = np.array([20_000_000, 30_000_000, 40_000_000], dtype=np.int64)
+    pos = np.random.default_rng(0).normal(size=(3, 7))
+    vel = np.random.default_rng(1).normal(size=(3, 7))
+    msg = convert.make_trajectory(times, pos, vel, 4, NAMES)
+    seg = convert.read_trajectory(msg, "planner/joint_trajectory", NAMES)
+    np.testing.assert_array_equal(seg.times_ns, times)
+    np.testing.assert_array_equal(seg.positions, pos)
+    np.testing.assert_array_equal(seg.velocities, vel)
+    assert seg.episode == 4
+    msg.points[2].time_from_start = msg.points[1].time_from_start
+    with pytest.raises(convert.Rejected, match="increase strictly"):
+        convert.read_trajectory(msg, "planner/joint_trajectory", NAMES)
+    msg = convert.make_trajectory(times, pos, vel, 4, NAMES)
+    msg.points[1].velocities = [0.0] * 5
+    with pytest.raises(convert.Rejected, match="expected 7 velocities at point 1"):
+        convert.read_trajectory(msg, "planner/joint_trajectory", NAMES)
+
+
+def test_tagged_array_and_stamp_order():
+    msg = convert.make_tagged_array("episode:3/step:12", [1.0, 2.0])
+    assert convert.read_tagged_array(msg, "task/reward", "ignored", size=2)[:2] == (3, 12)
+    with pytest.raises(convert.Rejected, match="expected 6 values, got 2"):
+        convert.read_tagged_array(msg, "task/reward", "ignored", size=6)
+    order = convert.StampOrder()
+    order.check(0, 10, "t", "x")
+    order.check(0, 20, "t", "x")
+    order.check(1, 0, "t", "x")
+    with pytest.raises(convert.Rejected, match="stamp out of order"):
+        order.check(1, 0, "t", "x")
+    with pytest.raises(convert.Rejected, match="stamp out of order"):
+        order.check(0, 30, "t", "x")
+
+
+def test_throttled_log_holds_back_repeats():
+    lines = []
+    log = convert.ThrottledLog(lines.append, period_s=60.0)
+    assert log("k", "a") and not log("k", "a") and log("j", "b")
+    assert lines == ["a", "b"] and log.suppressed == {"k": 1}

@@ -1,0 +1,278 @@
+"""Messages <-> arrays, with the validation every subscriber needs.
+
+A reader raises :class:`Rejected` (a ValueError) whose text is the one log line the node prints:
+what arrived on which topic, what was expected, and what the node does about it, e.g.
+``joint_commands: expected 7 efforts for panda_joint1..7, got 6; command ignored``. Joint vectors
+are reordered by name into the contract order, so a publisher may list the joints in any order.
+Times are integer nanoseconds (``builtin_interfaces/Time`` sec + nanosec) end to end.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+NS_PER_S = 1_000_000_000
+
+
+class Rejected(ValueError):
+    """Bad input on a topic or service; ``str(err)`` is the complete log line."""
+
+
+def stamp_to_ns(stamp) -> int:
+    """``builtin_interfaces/Time`` (or Duration) -> integer ns."""
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+
+
+def ns_to_stamp(t_ns: int) -> Time:
+    """Integer ns (>= 0) -> ``builtin_interfaces/Time``."""
+    t_ns = int(t_ns)
+    if t_ns < 0:
+        raise ValueError(f"t_ns: expected a time >= 0 ns, got {t_ns}")
+    return Time(sec=t_ns // NS_PER_S, nanosec=t_ns % NS_PER_S)
+
+
+def ns_to_duration(d_ns: int) -> Duration:
+    d_ns = int(d_ns)
+    if d_ns < 0:
+        raise ValueError(f"d_ns: expected a duration >= 0 ns, got {d_ns}")
+    return Duration(sec=d_ns // NS_PER_S, nanosec=d_ns % NS_PER_S)
+
+
+def episode_tag(episode: int) -> str:
+    """The ``header.frame_id`` / label of an episode: ``episode:<n>``."""
+    return f"episode:{int(episode)}"
+
+
+def parse_episode(tag: str, topic: str, action: str) -> int:
+    """``episode:<n>`` (optionally followed by ``/...``) -> n; Rejected otherwise."""
+    head = tag.split("/", 1)[0]
+    if head.startswith("episode:") and head[8:].isdigit():
+        return int(head[8:])
+    raise Rejected(f"{topic}: expected header.frame_id 'episode:<n>', got {tag!r}; {action}")
+
+
+def _joint_range(names) -> str:
+    names = list(names)
+    prefix = names[0].rstrip("0123456789")
+    if all(n == f"{prefix}{i + 1}" for i, n in enumerate(names)):
+        return f"{prefix}1..{len(names)}"
+    return ",".join(names)
+
+
+def reorder_index(got_names, expected_names, topic: str, action: str) -> np.ndarray:
+    """Index ``idx`` with ``values[idx]`` in contract order; Rejected on unknown/missing/duplicate names.
+
+    An empty name list means "contract order" (Float64MultiArray-like senders).
+    """
+    got = list(got_names)
+    expected = list(expected_names)
+    if not got:
+        return np.arange(len(expected))
+    if len(set(got)) != len(got):
+        dup = sorted({n for n in got if got.count(n) > 1})
+        raise Rejected(f"{topic}: duplicate joint names {dup}; {action}")
+    unknown = [n for n in got if n not in expected]
+    missing = [n for n in expected if n not in got]
+    if unknown or missing:
+        raise Rejected(
+            f"{topic}: expected joints {_joint_range(expected)}, got unknown {unknown} and missing "
+            f"{missing}; {action}")
+    return np.array([got.index(n) for n in expected])
+
+
+def joint_vector(values, order: np.ndarray, what: str, topic: str, expected_names, action: str) -> np.ndarray:
+    """One field of a joint message as a float64 [dof] array in contract order (finite, right size)."""
+    arr = np.asarray(values, dtype=np.float64)
+    n = len(expected_names)
+    if arr.shape != (n,):
+        raise Rejected(
+            f"{topic}: expected {n} {what} for {_joint_range(expected_names)}, got {arr.size}; {action}")
+    if not np.all(np.isfinite(arr)):
+        bad = [expected_names[i] for i in np.flatnonzero(~np.isfinite(arr[order]))]
+        raise Rejected(f"{topic}: non-finite {what} (NaN/inf) for {bad}; {action}")
+    return arr[order]
+
+
+@dataclass(frozen=True)
+class JointSample:
+    """A parsed JointState: stamp (ns), episode, and the requested fields in contract order [dof]."""
+
+    stamp_ns: int
+    episode: int
+    position: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    effort: np.ndarray | None = None
+
+
+def read_joint_state(msg: JointState, topic: str, expected_names, fields=("position", "velocity"),
+                     action: str = "message ignored", need_episode: bool = True) -> JointSample:
+    """Validate a JointState and return the requested fields as float64 [dof] arrays."""
+    order = reorder_index(msg.name, expected_names, topic, action)
+    episode = parse_episode(msg.header.frame_id, topic, action) if need_episode else -1
+    plural = {"position": "positions", "velocity": "velocities", "effort": "efforts"}
+    out = {f: joint_vector(getattr(msg, f), order, plural[f], topic, expected_names, action) for f in fields}
+    return JointSample(stamp_to_ns(msg.header.stamp), episode, **out)
+
+
+def make_joint_state(stamp_ns: int, episode: int, names, position=None, velocity=None, effort=None) -> JointState:
+    """A JointState in contract order; absent fields stay empty. Arrays are [dof] in rad, rad/s, N m."""
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = episode_tag(episode)
+    msg.name = list(names)
+    if position is not None:
+        msg.position = [float(v) for v in position]
+    if velocity is not None:
+        msg.velocity = [float(v) for v in velocity]
+    if effort is not None:
+        msg.effort = [float(v) for v in effort]
+    return msg
+
+
+def read_effort_array(msg: Float64MultiArray, topic: str, expected_names, action: str) -> np.ndarray:
+    """Float64MultiArray of torques (N m) in contract order -> [dof]."""
+    return joint_vector(msg.data, np.arange(len(expected_names)), "efforts", topic, expected_names, action)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A parsed trajectory: knot times (integer ns, absolute), positions [knots, dof] rad, velocities rad/s."""
+
+    episode: int
+    times_ns: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+
+    @property
+    def start_ns(self) -> int:
+        return int(self.times_ns[0])
+
+    @property
+    def end_ns(self) -> int:
+        return int(self.times_ns[-1])
+
+
+def make_trajectory(times_ns, positions, velocities, episode: int, names) -> JointTrajectory:
+    """JointTrajectory with header.stamp = first knot; ``times_ns`` [knots] int, arrays [knots, dof]."""
+    times_ns = np.asarray(times_ns, dtype=np.int64)
+    positions = np.asarray(positions, dtype=np.float64)
+    velocities = np.asarray(velocities, dtype=np.float64)
+    if times_ns.ndim != 1 or positions.shape != (times_ns.size, len(names)) or velocities.shape != positions.shape:
+        raise ValueError(
+            f"positions/velocities: expected [{times_ns.size}, {len(names)}] for times_ns [{times_ns.size}], "
+            f"got {positions.shape} and {velocities.shape}")
+    msg = JointTrajectory()
+    msg.header.stamp = ns_to_stamp(int(times_ns[0]))
+    msg.header.frame_id = episode_tag(episode)
+    msg.joint_names = list(names)
+    for t, p, v in zip(times_ns, positions, velocities):
+        msg.points.append(JointTrajectoryPoint(
+            positions=[float(x) for x in p], velocities=[float(x) for x in v],
+            time_from_start=ns_to_duration(int(t) - int(times_ns[0]))))
+    return msg
+
+
+def read_trajectory(msg: JointTrajectory, topic: str, expected_names,
+                    action: str = "trajectory ignored") -> Segment:
+    """Validate a JointTrajectory (names, sizes, finiteness, strictly increasing knots)."""
+    order = reorder_index(msg.joint_names, expected_names, topic, action)
+    episode = parse_episode(msg.header.frame_id, topic, action)
+    if len(msg.points) < 2:
+        raise Rejected(f"{topic}: expected at least 2 trajectory points, got {len(msg.points)}; {action}")
+    start = stamp_to_ns(msg.header.stamp)
+    offsets = np.array([stamp_to_ns(p.time_from_start) for p in msg.points], dtype=np.int64)
+    if offsets[0] != 0 or np.any(np.diff(offsets) <= 0):
+        raise Rejected(
+            f"{topic}: time_from_start must start at 0 and increase strictly, got "
+            f"{offsets[:4].tolist()}... ns; {action}")
+    pos = np.stack([joint_vector(p.positions, order, f"positions at point {i}", topic, expected_names, action)
+                    for i, p in enumerate(msg.points)])
+    vel = np.stack([joint_vector(p.velocities, order, f"velocities at point {i}", topic, expected_names, action)
+                    for i, p in enumerate(msg.points)])
+    return Segment(episode, start + offsets, pos, vel)
+
+
+def make_tagged_array(label: str, data) -> Float64MultiArray:
+    """Float64MultiArray with one dim labelled ``label`` (e.g. ``episode:3/step:12``)."""
+    data = [float(x) for x in np.asarray(data, dtype=np.float64).ravel()]
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=len(data), stride=len(data))]
+    msg.data = data
+    return msg
+
+
+def parse_step_label(label: str, topic: str, action: str) -> tuple[int, int]:
+    """``episode:<n>/step:<k>`` -> (n, k)."""
+    parts = label.split("/")
+    if len(parts) == 2 and parts[1].startswith("step:") and parts[1][5:].isdigit():
+        return parse_episode(parts[0], topic, action), int(parts[1][5:])
+    raise Rejected(f"{topic}: expected layout label 'episode:<n>/step:<k>', got {label!r}; {action}")
+
+
+def read_tagged_array(msg: Float64MultiArray, topic: str, action: str, size: int | None = None,
+                      min_size: int = 0) -> tuple[int, int, np.ndarray]:
+    """A tagged Float64MultiArray -> (episode, step, data [size]); checks label, size and finiteness."""
+    if len(msg.layout.dim) != 1:
+        raise Rejected(f"{topic}: expected one layout dim labelled 'episode:<n>/step:<k>', "
+                       f"got {len(msg.layout.dim)}; {action}")
+    episode, step = parse_step_label(msg.layout.dim[0].label, topic, action)
+    data = np.asarray(msg.data, dtype=np.float64)
+    if (size is not None and data.size != size) or data.size < min_size:
+        want = size if size is not None else f">= {min_size}"
+        raise Rejected(f"{topic}: expected {want} values, got {data.size}; {action}")
+    if not np.all(np.isfinite(data)):
+        raise Rejected(f"{topic}: non-finite values (NaN/inf) at {np.flatnonzero(~np.isfinite(data)).tolist()}; {action}")
+    return episode, step, data
+
+
+class StampOrder:
+    """Accepts (episode, stamp) pairs that move forward: a newer episode, or a later stamp in the same one."""
+
+    def __init__(self):
+        self.last: tuple[int, int] | None = None
+
+    def check(self, episode: int, stamp_ns: int, topic: str, action: str, allow_equal: bool = False) -> None:
+        if self.last is not None:
+            last_ep, last_ns = self.last
+            behind = episode < last_ep or (episode == last_ep and (
+                stamp_ns < last_ns or (stamp_ns == last_ns and not allow_equal)))
+            if behind:
+                raise Rejected(
+                    f"{topic}: stamp out of order (episode {episode}, t = {stamp_ns} ns after episode "
+                    f"{last_ep}, t = {last_ns} ns); {action}")
+        self.last = (episode, stamp_ns)
+
+    def reset(self) -> None:
+        self.last = None
+
+
+class ThrottledLog:
+    """At most one line per key every ``period_s`` (wall clock); counts what it held back."""
+
+    def __init__(self, log_fn, period_s: float = 1.0):
+        self.log_fn = log_fn
+        self.period_s = float(period_s)
+        self._last: dict[str, float] = {}
+        self.suppressed: dict[str, int] = {}
+        self.total = 0
+
+    def __call__(self, key: str, text: str) -> bool:
+        """Log ``text`` unless ``key`` was logged less than ``period_s`` ago; returns whether it logged."""
+        self.total += 1
+        now = time.monotonic()
+        last = self._last.get(key, -math.inf)
+        if now - last < self.period_s:
+            self.suppressed[key] = self.suppressed.get(key, 0) + 1
+            return False
+        held = self.suppressed.pop(key, 0)
+        self._last[key] = now
+        self.log_fn(text + (f" ({held} similar messages suppressed)" if held else ""))
+        return True
