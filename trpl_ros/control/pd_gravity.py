@@ -71,7 +71,7 @@ GAINS_100HZ = PDGains(
 """The project default: 100 Hz zero-order hold on the 2 ms physics step (5 steps per control
 period). Stiffness as high as the damping bound above allows to stay stable in every
 configuration within the limits; tracks 0.3 rad, 0.5 Hz sinusoids about HOME_Q with an RMS
-error below 0.06 rad per joint."""
+error of at most 0.035 rad per joint (0.024, 0.026, 0.034, 0.018, 0.005, 0.015, 0.004)."""
 
 GAINS_DEFAULT = GAINS_100HZ
 DEFAULT_CONTROL_DT_S = GAINS_DEFAULT.control_dt_s

@@ -1,0 +1,182 @@
+"""PD + gravity control law: the formula, purity, clipping, and the closed loop in MuJoCo."""
+
+import mujoco
+import numpy as np
+import pinocchio
+import pytest
+
+from trpl_ros.control import (DEFAULT_CONTROL_DT_S, GAINS_1KHZ, GAINS_DEFAULT,
+                              GAINS_THESIS_50HZ, PDGravityController)
+from trpl_ros.sim.robot import (HOME_Q, N_JOINTS, Q_MAX, Q_MIN, TAU_MAX, TIMESTEP_S,
+                                load_models, scene_path)
+
+
+@pytest.fixture(scope="module")
+def models():
+    return load_models("arm")
+
+
+def test_torque_is_the_pd_plus_gravity_formula(models):
+    _, pin_model = models
+    controller = PDGravityController(pin_model, *GAINS_DEFAULT)
+    reference = pin_model.createData()
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        q, q_des = rng.uniform(Q_MIN, Q_MAX, size=(2, 7))
+        q_des = q + 0.01 * (q_des - q)  # small errors: no clipping
+        qd, qd_des = rng.uniform(-0.5, 0.5, size=(2, 7))
+        expected = (GAINS_DEFAULT.kp * (q_des - q) + GAINS_DEFAULT.kd * (qd_des - qd)
+                    + pinocchio.computeGeneralizedGravity(pin_model, reference, q))
+        assert np.all(np.abs(expected) < TAU_MAX)
+        np.testing.assert_allclose(controller.torque(q, qd, q_des, qd_des), expected,
+                                   rtol=0, atol=1e-12)
+
+
+def test_torque_is_pure_and_clipped(models):
+    _, pin_model = models
+    controller = PDGravityController(pin_model, *GAINS_1KHZ)
+    args = (HOME_Q, np.zeros(7), HOME_Q + 0.02, np.full(7, 0.1))
+    first = controller.torque(*args)
+    controller.torque(Q_MIN, np.ones(7), Q_MAX, -np.ones(7))  # another state in between
+    np.testing.assert_array_equal(controller.torque(*args), first)
+    # A huge error saturates every joint exactly at its limit, with the error's sign.
+    saturated = controller.torque(HOME_Q, np.zeros(7), HOME_Q + np.where(np.arange(7) % 2, 1, -1),
+                                  np.zeros(7))
+    np.testing.assert_array_equal(saturated, np.where(np.arange(7) % 2, 1, -1) * TAU_MAX)
+    gravity = controller.gravity(HOME_Q)
+    gravity_again = controller.gravity(HOME_Q)
+    controller.gravity(Q_MAX)
+    np.testing.assert_array_equal(gravity, gravity_again)  # not a view of the scratch data
+
+
+def test_gravity_torques_cancel_mujoco_gravity(models):
+    mj_model, pin_model = models
+    data = mujoco.MjData(mj_model)
+    controller = PDGravityController(pin_model, np.zeros(7), np.zeros(7))
+    for q in np.random.default_rng(1).uniform(Q_MIN, Q_MAX, size=(50, 7)):
+        data.qpos[:] = q
+        data.qvel[:] = 0
+        data.ctrl[:] = controller.torque(q, np.zeros(7), q, np.zeros(7))
+        if np.any(np.abs(controller.gravity(q)) >= TAU_MAX):
+            continue  # gravity alone beyond the motors' limit: nothing to cancel with
+        mujoco.mj_forward(mj_model, data)
+        # Rounding of the two bias computations (1e-13 N m) over the smallest inertia (4e-3).
+        assert np.abs(data.qacc).max() < 1e-9
+
+
+def _closed_loop_spectral_radius(pin_model, gains, physics_dt, decimation, configurations):
+    """Largest |eigenvalue| of the sampled loop linearised at rest (Coriolis terms vanish).
+
+    Semi-implicit Euler physics substeps (MuJoCo's implicitfast without damping) with the
+    torque -Kp q - Kd qd held for ``decimation`` of them.
+    """
+    data = pin_model.createData()
+    eye, zero = np.eye(N_JOINTS), np.zeros((N_JOINTS, N_JOINTS))
+    step = np.block([[eye, physics_dt * eye], [zero, eye]])
+    gain = np.hstack([np.diag(gains.kp), np.diag(gains.kd)])
+    worst = 0.0
+    for q in configurations:
+        upper = pinocchio.crba(pin_model, data, q)
+        inverse = np.linalg.inv(np.triu(upper) + np.triu(upper, 1).T)
+        torque_to_state = np.vstack([physics_dt**2 * inverse, physics_dt * inverse])
+        state, inflow = np.eye(2 * N_JOINTS), np.zeros((2 * N_JOINTS, N_JOINTS))
+        for _ in range(decimation):
+            state, inflow = step @ state, step @ inflow + torque_to_state
+        worst = max(worst, np.abs(np.linalg.eigvals(state - inflow @ gain)).max())
+    return worst
+
+
+@pytest.mark.parametrize("gains", [GAINS_DEFAULT, GAINS_THESIS_50HZ], ids=["default", "thesis"])
+def test_presets_are_stable_everywhere_within_limits(models, gains):
+    _, pin_model = models
+    configurations = np.random.default_rng(2).uniform(Q_MIN, Q_MAX, size=(300, 7))
+    decimation = round(gains.control_dt_s / TIMESTEP_S)
+    assert _closed_loop_spectral_radius(pin_model, gains, TIMESTEP_S, decimation,
+                                        configurations) < 1.0
+
+
+def _run(mj_model, controller, reference, duration_s, physics_dt, decimation):
+    """Zero-order-hold control loop from HOME_Q; returns [steps, 7] errors and torques."""
+    mj_model.opt.timestep = physics_dt
+    data = mujoco.MjData(mj_model)
+    data.qpos[:] = HOME_Q
+    data.qvel[:] = reference(0.0)[1]
+    mujoco.mj_forward(mj_model, data)
+    errors, torques = [], []
+    for k in range(round(duration_s / physics_dt)):
+        if k % decimation == 0:
+            q_des, qd_des = reference(k * physics_dt)
+            data.ctrl[:] = controller.torque(data.qpos, data.qvel, q_des, qd_des)
+        torques.append(data.actuator_force.copy())
+        mujoco.mj_step(mj_model, data)
+        errors.append(data.qpos - reference((k + 1) * physics_dt)[0])
+    return np.array(errors), np.array(torques)
+
+
+PRESET_RUNS = [  # gains, physics step, decimation
+    (GAINS_DEFAULT, TIMESTEP_S, round(DEFAULT_CONTROL_DT_S / TIMESTEP_S)),
+    (GAINS_THESIS_50HZ, TIMESTEP_S, 10),
+    (GAINS_1KHZ, 0.001, 1),
+]
+
+
+@pytest.mark.parametrize("gains, physics_dt, decimation", PRESET_RUNS,
+                         ids=["default", "thesis", "1khz"])
+def test_holding_home_for_two_seconds(gains, physics_dt, decimation):
+    mj_model, pin_model = load_models("arm")
+    controller = PDGravityController(pin_model, *gains)
+    errors, torques = _run(mj_model, controller, lambda t: (HOME_Q, np.zeros(7)), 2.0,
+                           physics_dt, decimation)
+    assert np.abs(errors).max() < 1e-3
+    assert np.all(np.abs(torques) <= TAU_MAX)
+
+
+# Per-joint RMS bounds (rad) on tracking 0.3 rad, 0.5 Hz sinusoids about HOME_Q for 4 s,
+# starting on the reference, about 10% above what the sampled loop achieves; the thesis preset barely tracks by design.
+TRACKING_RMS_BOUNDS = {
+    "default": np.array([0.027, 0.029, 0.038, 0.020, 0.0057, 0.016, 0.0041]),
+    "thesis": np.array([0.255, 0.313, 0.368, 0.239, 0.0593, 0.138, 0.0356]),
+    "1khz": np.array([0.0038, 0.0033, 0.0054, 0.0013, 0.0009, 0.0017, 0.0007]),
+}
+
+
+@pytest.mark.parametrize("gains, physics_dt, decimation", PRESET_RUNS,
+                         ids=["default", "thesis", "1khz"])
+def test_tracking_sinusoids(request, gains, physics_dt, decimation):
+    mj_model, pin_model = load_models("arm")
+    controller = PDGravityController(pin_model, *gains)
+    omega = 2 * np.pi * 0.5
+
+    def reference(t):
+        return HOME_Q + 0.3 * np.sin(omega * t), np.full(7, 0.3 * omega * np.cos(omega * t))
+
+    errors, torques = _run(mj_model, controller, reference, 4.0, physics_dt, decimation)
+    rms = np.sqrt(np.mean(errors**2, axis=0))
+    bound = TRACKING_RMS_BOUNDS[request.node.callspec.id]
+    assert np.all(rms <= bound), rms
+    assert np.all(np.abs(torques) <= TAU_MAX)
+
+
+def test_bad_input_raises_value_error_naming_the_argument(models):
+    _, pin_model = models
+    controller = PDGravityController(pin_model, *GAINS_DEFAULT)
+    good = [HOME_Q, np.zeros(7), HOME_Q, np.zeros(7)]
+    for index, name in enumerate(["q", "qd", "q_des", "qd_des"]):
+        for bad, message in [(np.zeros(6), r"expected shape \[7\]"),
+                             (np.full(7, np.nan), r"expected finite values of shape \[7\]"),
+                             (np.full(7, np.inf), r"expected finite values of shape \[7\]")]:
+            args = list(good)
+            args[index] = bad
+            with pytest.raises(ValueError, match=f"^{name}: {message}"):
+                controller.torque(*args)
+    with pytest.raises(ValueError, match=r"^q: expected shape \[7\]"):
+        controller.gravity(np.zeros((7, 1)))
+    with pytest.raises(ValueError, match=r"^kp: expected shape \[7\]"):
+        PDGravityController(pin_model, np.ones(6), np.ones(7))
+    with pytest.raises(ValueError, match="^kd: expected 7 values >= 0"):
+        PDGravityController(pin_model, np.ones(7), -np.ones(7))
+    with pytest.raises(ValueError, match="^tau_max"):
+        PDGravityController(pin_model, np.ones(7), np.ones(7), tau_max=np.zeros(7))
+    box_model = pinocchio.buildModelFromMJCF(str(scene_path("box_pushing")))  # nv = 6: the box alone, Pinocchio skips <include>
+    with pytest.raises(ValueError, match="^pin_model"):
+        PDGravityController(box_model, np.ones(7), np.ones(7))
