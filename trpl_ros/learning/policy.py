@@ -248,29 +248,3 @@ class ValueNetwork(nn.Module):
         _check_last_dim("obs", obs, self.obs_dim, "observations")
         return self.head(self.trunk(self.obs_normalizer(obs))).squeeze(-1)
 
-
-def gaussian_entropy_nats(cov: torch.Tensor, diag: bool) -> torch.Tensor:
-    """Differential entropy [*batch] of N(., cov); ``cov`` [*batch, d] or [*batch, d, d]."""
-    d = cov.shape[-1]
-    logdet = torch.log(cov).sum(-1) if diag else torch.logdet(cov)
-    return 0.5 * (d * (1.0 + math.log(2.0 * math.pi)) + logdet)
-
-
-def gaussian_kl_old_new(old_mean: torch.Tensor, old_cov: torch.Tensor, mean: torch.Tensor,
-                        cov: torch.Tensor, diag: bool) -> torch.Tensor:
-    """KL(N(old_mean, old_cov) || N(mean, cov)) per state, shape [*batch].
-
-    Means [*batch, d]; covariances [*batch, d] (variances) or [*batch, d, d].
-    """
-    d = mean.shape[-1]
-    diff = mean - old_mean
-    if diag:
-        trace = (old_cov / cov).sum(-1)
-        maha = (diff.square() / cov).sum(-1)
-        logdet = torch.log(cov).sum(-1) - torch.log(old_cov).sum(-1)
-    else:
-        chol = torch.linalg.cholesky(cov)
-        trace = torch.cholesky_solve(old_cov, chol).diagonal(dim1=-2, dim2=-1).sum(-1)
-        maha = torch.cholesky_solve(diff.unsqueeze(-1), chol).squeeze(-1).mul(diff).sum(-1)
-        logdet = torch.logdet(cov) - torch.logdet(old_cov)
-    return 0.5 * (trace + maha - d + logdet)

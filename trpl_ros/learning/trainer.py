@@ -29,7 +29,8 @@ from trpl_ros.learning.checkpoint import (CheckpointError, load_checkpoint, load
                                           module_tensors, optimizer_tensors, save_checkpoint)
 from trpl_ros.learning.config import ExperimentConfig, from_dict, to_dict
 from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
-from trpl_ros.learning.policy import (GaussianPolicy, ValueNetwork, gaussian_entropy_nats,
+from trpl_ros.learning.projections import gaussian_entropy, target_entropy
+from trpl_ros.learning.policy import (GaussianPolicy, ValueNetwork,
                                       gaussian_log_prob, gaussian_sample)
 
 _COLLECT, _EVAL = 0, 1
@@ -62,6 +63,49 @@ def _episode_success(info: dict, i: int) -> Optional[bool]:
     return None
 
 
+def clip_to_box(actions: torch.Tensor, space: gym.spaces.Box) -> np.ndarray:
+    """Actions [n, d] clipped to the Box ``space``, as numpy in its dtype.
+
+    The policy is an unbounded Gaussian: the env sees the clipped action, the update the sampled
+    one (so log-probabilities stay exact).
+    """
+    return np.clip(actions.numpy().astype(np.float64), space.low, space.high).astype(space.dtype)
+
+
+@torch.no_grad()
+def evaluate_policy(policy: GaussianPolicy, envs: gym.vector.VectorEnv, seed: int) -> dict[str, float]:
+    """One deterministic episode per env of ``envs``: mean action, normalizer not updated.
+
+    Reset seeds derive from ``seed`` only, so every evaluation of a run sees the same episodes.
+    Returns ``eval/return_mean``, ``eval/return_std``, ``eval/length_mean`` and
+    ``eval/success_rate`` (nan if the env never reports ``is_success``).
+    """
+    n = envs.num_envs
+    obs_np, _ = envs.reset(seed=derived_seeds(seed, _EVAL, n=n))
+    running = np.ones(n, bool)
+    ep_return, ep_length = np.zeros(n), np.zeros(n, dtype=int)
+    success = np.full(n, np.nan)
+    while running.any():
+        actions = policy.mode(torch.as_tensor(obs_np, dtype=torch.float32))
+        obs_np, reward, terminated, truncated, info = envs.step(clip_to_box(actions, envs.single_action_space))
+        ep_return += np.where(running, reward, 0.0)
+        ep_length += running
+        for i in np.flatnonzero(running & (terminated | truncated)):
+            s = _episode_success(info, i)
+            success[i] = np.nan if s is None else float(s)
+            running[i] = False
+    rate = float("nan") if np.isnan(success).all() else float(np.nanmean(success))
+    return {"eval/return_mean": float(ep_return.mean()), "eval/return_std": float(ep_return.std()),
+            "eval/length_mean": float(ep_length.mean()), "eval/success_rate": rate}
+
+
+def build_policy(cfg: ExperimentConfig, obs_dim: int, act_dim: int) -> GaussianPolicy:
+    """The ``GaussianPolicy`` that ``cfg.policy`` describes."""
+    p = cfg.policy
+    return GaussianPolicy(obs_dim, act_dim, p.hidden, p.activation, p.cov_type, p.contextual_std,
+                          p.init_std, p.min_std, p.normalize_obs, p.obs_clip)
+
+
 class Trainer:
     """Owns the environments, networks, optimizers and RNG of one run.
 
@@ -88,10 +132,9 @@ class Trainer:
         self.eval_envs = make_vector_env(cfg.env.id, max(t.eval_episodes, 1), cfg.env.kwargs)
         obs_dim = self.envs.single_observation_space.shape[0]
         act_dim = self.envs.single_action_space.shape[0]
-        p = cfg.policy
-        self.policy = GaussianPolicy(obs_dim, act_dim, p.hidden, p.activation, p.cov_type, p.contextual_std,
-                                     p.init_std, p.min_std, p.normalize_obs, p.obs_clip)
-        self.value = ValueNetwork(obs_dim, cfg.value.hidden, cfg.value.activation, p.normalize_obs, p.obs_clip)
+        self.policy = build_policy(cfg, obs_dim, act_dim)
+        self.value = ValueNetwork(obs_dim, cfg.value.hidden, cfg.value.activation, cfg.policy.normalize_obs,
+                                  cfg.policy.obs_clip)
         self.optimizers = make_optimizers(self.policy, self.value, a)
         self.reward_scaler = RewardScaler(cfg.env.num_envs, a.gamma, a.reward_clip)
         self.generator = torch.Generator().manual_seed(cfg.seed)
@@ -100,7 +143,7 @@ class Trainer:
         self.best: Optional[list[float]] = None
         with torch.no_grad():
             cov = self.policy.distribution(torch.zeros(1, obs_dim))[1]
-            self.initial_entropy = float(gaussian_entropy_nats(cov, self.policy.diag).mean())
+            self.initial_entropy = float(gaussian_entropy(cov, self.policy.diag).mean())
         self.out_dir = Path(t.out_dir)
         self.callbacks: list[Any] = []
         if default_callbacks:
@@ -109,16 +152,8 @@ class Trainer:
                 self.callbacks.append(TensorBoardLogger(self.out_dir / "tb"))
             self.callbacks += [CheckpointCallback(), ProgressBar(t.progress_bar)]
         self.callbacks += list(callbacks)
-        low, high = self.envs.single_action_space.low, self.envs.single_action_space.high
-        self._act_low, self._act_high = low.astype(np.float64), high.astype(np.float64)
 
     # ---------------------------------------------------------------- collection
-    def _env_action(self, actions: torch.Tensor) -> np.ndarray:
-        # The policy is an unbounded Gaussian; the env sees the action clipped to its box,
-        # the update sees the sampled one (so log-probs stay exact).
-        return np.clip(actions.numpy().astype(np.float64), self._act_low, self._act_high).astype(
-            self.envs.single_action_space.dtype)
-
     def collect(self) -> tuple[OnPolicyBatch, dict[str, float]]:
         """Roll out ``samples_per_iteration`` steps; the batch with GAE advantages and stats."""
         cfg, a = self.cfg, self.cfg.algorithm
@@ -139,7 +174,7 @@ class Trainer:
                 actions = gaussian_sample(mean, cov, self.policy.diag, self.generator)
                 log_probs = gaussian_log_prob(actions, mean, cov, self.policy.diag)
                 values = self.value(obs)
-            obs_np, reward, terminated, truncated, info = self.envs.step(self._env_action(actions))
+            obs_np, reward, terminated, truncated, info = self.envs.step(clip_to_box(actions, self.envs.single_action_space))
             done = np.logical_or(terminated, truncated)
             ep_return += reward
             ep_length += 1
@@ -182,30 +217,16 @@ class Trainer:
         return batch, stats
 
     # ---------------------------------------------------------------- evaluation
-    @torch.no_grad()
     def evaluate(self, episodes: Optional[int] = None) -> dict[str, float]:
-        """Mean-action episodes with frozen normalizers; the same reset seeds every call."""
+        """``evaluate_policy`` on this run's evaluation envs (same reset seeds every call)."""
         n = episodes or self.cfg.trainer.eval_episodes
-        envs = self.eval_envs if n == self.eval_envs.num_envs else make_vector_env(
-            self.cfg.env.id, n, self.cfg.env.kwargs)
-        obs_np, _ = envs.reset(seed=derived_seeds(self.cfg.seed, _EVAL, n=n))
-        running = np.ones(n, bool)
-        ep_return, ep_length = np.zeros(n), np.zeros(n, dtype=int)
-        success = np.full(n, np.nan)
-        while running.any():
-            actions = self.policy.mode(torch.as_tensor(obs_np, dtype=torch.float32))
-            obs_np, reward, terminated, truncated, info = envs.step(self._env_action(actions))
-            ep_return += np.where(running, reward, 0.0)
-            ep_length += running
-            for i in np.flatnonzero(running & (terminated | truncated)):
-                s = _episode_success(info, i)
-                success[i] = np.nan if s is None else float(s)
-                running[i] = False
-        if envs is not self.eval_envs:
+        if n == self.eval_envs.num_envs:
+            return evaluate_policy(self.policy, self.eval_envs, self.cfg.seed)
+        envs = make_vector_env(self.cfg.env.id, n, self.cfg.env.kwargs)
+        try:
+            return evaluate_policy(self.policy, envs, self.cfg.seed)
+        finally:
             envs.close()
-        return {"eval/return_mean": float(ep_return.mean()), "eval/return_std": float(ep_return.std()),
-                "eval/length_mean": float(ep_length.mean()),
-                "eval/success_rate": float(np.nanmean(success)) if not np.isnan(success).all() else float("nan")}
 
     # ---------------------------------------------------------------- loop
     def entropy_target(self) -> Optional[float]:
@@ -213,8 +234,8 @@ class Trainer:
         a = self.cfg.algorithm
         if not (a.surrogate == "trpl" and a.entropy_control):
             return None
-        frac = self.iteration / max(self.cfg.trainer.iterations, 1)
-        return a.target_entropy + (self.initial_entropy - a.target_entropy) * a.entropy_temperature ** (10.0 * frac)
+        return target_entropy(min(self.iteration, self.cfg.trainer.iterations), self.cfg.trainer.iterations,
+                              self.initial_entropy, a.target_entropy, a.entropy_temperature)
 
     def train_iteration(self) -> dict[str, float]:
         """One collect + update (+ evaluation when due); advances ``iteration``."""

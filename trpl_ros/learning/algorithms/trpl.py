@@ -4,7 +4,8 @@ regression loss (thesis eq. 3.12):
     L = -E[pi~(a|s) / pi_old(a|s) A] + alpha E_s[d(pi_theta(.|s), stopgrad pi~(.|s))],
 
 where pi~ = TRPL(pi_theta, pi_old, eps_mu, eps_Sigma) is projected per state (Algorithm 3).
-Projections run in float64 (the bounds are tiny, e.g. eps_Sigma = 5e-5).
+The projections work in float64 (the bounds are tiny, e.g. eps_Sigma = 5e-5); so do the ratio
+and the losses here.
 """
 
 from __future__ import annotations
@@ -15,8 +16,6 @@ from trpl_ros.learning import projections
 from trpl_ros.learning.algorithms.batch import OnPolicyBatch
 from trpl_ros.learning.algorithms.surrogate import SurrogateOutput
 from trpl_ros.learning.policy import gaussian_log_prob
-
-_KINDS = ("kl", "w2", "frob")
 
 
 def trpl_surrogate(mean: torch.Tensor, cov: torch.Tensor, batch: OnPolicyBatch, advantages: torch.Tensor,
@@ -30,36 +29,40 @@ def trpl_surrogate(mean: torch.Tensor, cov: torch.Tensor, batch: OnPolicyBatch, 
     batch : OnPolicyBatch of n samples; ``old_mean`` / ``old_cov`` are the trust-region centre.
     advantages : Tensor, shape [n]
     cfg : AlgorithmConfig
-        Uses ``projection``, ``mean_bound``, ``cov_bound``, ``trust_region_coef``.
+        Uses ``projection`` (kl | w2 | frob), ``mean_bound``, ``cov_bound``, ``trust_region_coef``.
     entropy_target : float, optional
         If given, the projected covariance is scaled so its entropy is at least this (nats).
+
+    Returns
+    -------
+    SurrogateOutput
+        ``mean`` / ``cov`` are the projected distribution (float64). Metrics:
+        ``losses/policy``, ``losses/trust_region``, ``policy/frac_projected`` (states whose mean
+        or covariance violated its bound), ``policy/mean_dist_max`` / ``policy/cov_dist_max``
+        (largest projected distances, <= the bounds unless entropy control widened Sigma) and
+        ``projection/*`` from ``projections.project_with_stats``.
     """
-    if cfg.projection not in _KINDS:
-        raise ValueError(f"projection: expected one of {_KINDS}, got {cfg.projection!r}")
-    dtype = mean.dtype
+    kind = cfg.projection
     mean64, cov64 = mean.double(), cov.double()
     old_mean, old_cov = batch.old_mean.double(), batch.old_cov.double()
-    proj_mean, proj_cov = projections.project(cfg.projection, mean64, cov64, old_mean, old_cov,
-                                              cfg.mean_bound, cfg.cov_bound, diag=diag)
+    proj_mean, proj_cov, stats = projections.project_with_stats(
+        kind, mean64, cov64, old_mean, old_cov, cfg.mean_bound, cfg.cov_bound, diag=diag)
     if entropy_target is not None:
         proj_cov = projections.entropy_control(proj_cov, entropy_target, diag=diag)
     log_prob = gaussian_log_prob(batch.actions.double(), proj_mean, proj_cov, diag)
     ratio = torch.exp(log_prob - batch.log_probs.double())
     policy_loss = -(ratio * advantages.double()).mean()
-    tr_loss = projections.trust_region_loss(cfg.projection, mean64, cov64, proj_mean.detach(),
-                                            proj_cov.detach(), diag=diag)
-    loss = (policy_loss + cfg.trust_region_coef * tr_loss).to(dtype)
+    tr_loss = projections.trust_region_loss(kind, mean64, cov64, proj_mean, proj_cov, diag=diag)
+    loss = (policy_loss + cfg.trust_region_coef * tr_loss).to(mean.dtype)
     with torch.no_grad():
-        mean_dist = projections.mean_distance(mean64, old_mean, old_cov, diag=diag)
-        cov_dist = projections.cov_distance(cfg.projection, cov64, old_cov, diag=diag)
-        violated = (mean_dist > cfg.mean_bound) | (cov_dist > cfg.cov_bound)
-        proj_mean_dist = projections.mean_distance(proj_mean, old_mean, old_cov, diag=diag)
-        proj_cov_dist = projections.cov_distance(cfg.projection, proj_cov, old_cov, diag=diag)
+        violated = ((projections.mean_distance(kind, mean64, old_mean, old_cov, diag=diag) > cfg.mean_bound)
+                    | (projections.cov_distance(kind, cov64, old_cov, diag=diag) > cfg.cov_bound))
         metrics = {
             "losses/policy": policy_loss.detach(),
             "losses/trust_region": tr_loss.detach(),
             "policy/frac_projected": violated.double().mean(),
-            "policy/mean_dist_max": proj_mean_dist.max(),
-            "policy/cov_dist_max": proj_cov_dist.max(),
+            "policy/mean_dist_max": projections.mean_distance(kind, proj_mean, old_mean, old_cov, diag=diag).max(),
+            "policy/cov_dist_max": projections.cov_distance(kind, proj_cov, old_cov, diag=diag).max(),
+            **{k: torch.tensor(v) for k, v in stats.as_dict().items()},
         }
     return SurrogateOutput(loss, proj_mean, proj_cov, metrics)

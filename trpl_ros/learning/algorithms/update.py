@@ -13,18 +13,15 @@ from torch import nn
 from trpl_ros.learning.algorithms.batch import OnPolicyBatch
 from trpl_ros.learning.algorithms.ppo import ppo_surrogate
 from trpl_ros.learning.algorithms.surrogate import SurrogateOutput
-from trpl_ros.learning.policy import GaussianPolicy, gaussian_entropy_nats, gaussian_kl_old_new
+from trpl_ros.learning.algorithms.trpl import trpl_surrogate
+from trpl_ros.learning.policy import GaussianPolicy
+from trpl_ros.learning.projections import gaussian_entropy, gaussian_kl
 
 Surrogate = Callable[..., SurrogateOutput]
 
 
-def _trpl(*args, **kwargs) -> SurrogateOutput:
-    # Imported lazily so that PPO works without the projections package.
-    from trpl_ros.learning.algorithms.trpl import trpl_surrogate
-    return trpl_surrogate(*args, **kwargs)
-
-
-SURROGATES: dict[str, Surrogate] = {"ppo": ppo_surrogate, "trpl": _trpl}
+SURROGATES: dict[str, Surrogate] = {"ppo": ppo_surrogate, "trpl": trpl_surrogate}
+"""The pluggable policy losses, by ``AlgorithmConfig.surrogate``."""
 
 
 @dataclass
@@ -127,7 +124,7 @@ def policy_update(policy: GaussianPolicy, value_fn: Optional[nn.Module], optimiz
                 out = surrogate(mean, cov, mb, adv, cfg, policy.diag, entropy_target=entropy_target)
                 loss = out.loss
                 if cfg.entropy_coef:
-                    loss = loss - cfg.entropy_coef * gaussian_entropy_nats(out.cov, policy.diag).mean()
+                    loss = loss - cfg.entropy_coef * gaussian_entropy(out.cov, policy.diag).mean()
                 grad_norm = _step(optimizers.policy, loss, policy.parameters(), cfg.max_grad_norm)
                 record("losses/policy_grad_norm", grad_norm)
                 for key, value in out.metrics.items():
@@ -141,14 +138,14 @@ def policy_update(policy: GaussianPolicy, value_fn: Optional[nn.Module], optimiz
     with torch.no_grad():
         mean, cov = policy.distribution(batch.obs)
         final = surrogate(mean, cov, batch, batch.advantages, cfg, policy.diag, entropy_target=entropy_target)
-        kl = gaussian_kl_old_new(batch.old_mean.double(), batch.old_cov.double(),
-                                 final.mean.double(), final.cov.double(), policy.diag)
+        kl = gaussian_kl(final.mean.double(), final.cov.double(), batch.old_mean.double(),
+                         batch.old_cov.double(), policy.diag)
         metrics["policy/kl_mean"] = float(kl.mean())
         metrics["policy/kl_max"] = float(kl.max())
-        metrics["policy/entropy"] = float(gaussian_entropy_nats(final.cov, policy.diag).mean())
-        for key in ("policy/frac_projected", "policy/mean_dist_max", "policy/cov_dist_max"):
-            if key in final.metrics:
-                metrics[key] = float(final.metrics[key])
+        metrics["policy/entropy"] = float(gaussian_entropy(final.cov, policy.diag).mean())
+        for key, value in final.metrics.items():
+            if key.startswith(("policy/", "projection/")):
+                metrics[key] = float(value)
         if value_fn is not None and batch.values is not None:
             metrics["value/explained_variance"] = explained_variance(batch.values, batch.returns)
     return metrics
