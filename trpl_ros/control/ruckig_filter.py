@@ -66,6 +66,8 @@ class RuckigFilter:
         self._input.max_acceleration = self.a_max.tolist()
         self._input.max_jerk = self.j_max.tolist()
         self._ready = False
+        self.finished = False
+        """Whether the last ``step`` ended on its target state."""
 
     def reset(self, q, qd=None, qdd=None) -> None:
         """Start the reference at position ``q`` [7] rad, velocity ``qd`` [7] rad/s (default 0)
@@ -78,6 +80,7 @@ class RuckigFilter:
         self._input.current_velocity = qd.tolist()
         self._input.current_acceleration = qdd.tolist()
         self._ready = True
+        self.finished = False
 
     def step(self, q_target, qd_target=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Advance the reference by ``dt`` towards (``q_target`` [7] rad, ``qd_target`` [7]
@@ -94,6 +97,7 @@ class RuckigFilter:
         result = self._otg.update(self._input, self._output)
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
             raise RuntimeError(f"RuckigFilter.step: Ruckig failed with {result}")
+        self.finished = result == ruckig.Result.Finished
         self._output.pass_to_input(self._input)
         return (np.array(self._output.new_position), np.array(self._output.new_velocity),
                 np.array(self._output.new_acceleration))

@@ -5,10 +5,10 @@ Between knots i and i+1 (h = t[i+1] - t[i], s = (t - t[i]) / h) the position is 
     q(s) = h00(s) q_i + h10(s) h qd_i + h01(s) q_{i+1} + h11(s) h qd_{i+1},
     h00 = 2s^3 - 3s^2 + 1, h10 = s^3 - 2s^2 + s, h01 = -2s^3 + 3s^2, h11 = s^3 - s^2,
 
-which matches position and velocity at both knots: exact at the knots and C1 across them.
-Before the first knot the trajectory holds the first position, after the last it holds the last
-position, both with zero velocity (a held point does not move, so a non-zero end velocity
-is a velocity step there, which the caller chose).
+which matches position and velocity at both knots: exact at the knots (the last one included)
+and C1 across them. Strictly before the first knot the trajectory holds the first position,
+strictly after the last it holds the last position, both with zero velocity (a held point does
+not move, so a non-zero end velocity is a velocity step there, which the caller chose).
 """
 
 from __future__ import annotations
@@ -55,6 +55,7 @@ class TrajectorySampler:
         self.dof = positions.shape[1]
         self._first = positions[0].copy()
         self._last = positions[-1].copy()
+        self._last_velocity = velocities[-1].copy()
         self._times_list = times.tolist()
         # Power-basis coefficients per segment, q = c0 + c1 u + c2 u^2 + c3 u^3 with
         # u = t - t_i in s: Horner evaluation is cheaper than the Hermite basis per sample.
@@ -77,9 +78,11 @@ class TrajectorySampler:
         if not np.isfinite(t):
             raise ValueError(f"t: expected a finite time in s, got {t}")
         times = self._times_list
-        if t <= times[0]:
+        if t < times[0]:
             return self._first.copy(), np.zeros(self.dof)
         if t >= times[-1]:
+            if t == times[-1]:
+                return self._last.copy(), self._last_velocity.copy()
             return self._last.copy(), np.zeros(self.dof)
         i = bisect.bisect_right(times, t) - 1
         u = t - times[i]
@@ -97,11 +100,14 @@ class TrajectorySampler:
             raise ValueError("ts: expected finite times in s, got NaN or inf")
         q = np.empty((ts.size, self.dof))
         qd = np.zeros((ts.size, self.dof))
-        before = ts <= self.times[0]
-        after = ts >= self.times[-1]
-        inside = ~(before | after)
+        before = ts < self.times[0]
+        after = ts > self.times[-1]
+        at_end = ts == self.times[-1]
+        inside = ~(before | after | at_end)
         q[before] = self._first
         q[after] = self._last
+        q[at_end] = self._last
+        qd[at_end] = self._last_velocity
         if np.any(inside):
             t_in = ts[inside]
             i = np.searchsorted(self.times, t_in, side="right") - 1
