@@ -1,0 +1,339 @@
+"""PandaSim: one MuJoCo episode of a task, stepped with torques at the control rate.
+
+The simulator owns ``MjModel``/``MjData`` of the task's scene and a Pinocchio model of the arm
+(for the gravity compensation it subtracts to get the policy's torque). ``step`` applies a
+torque as a zero-order hold for one control period (``task.substeps`` physics steps in one
+``mj_step`` call) and scores the step. The in-process rollouts use the split form of the same
+step: ``advance`` (physics, and the readings recorded into the episode log) every control step,
+then ``score(k0, k1)`` once per segment, which evaluates the task's vectorized reward on the
+logged rows; ``step`` is exactly ``advance`` followed by ``score`` of that one step.
+
+Divergence: MuJoCo flags a NaN/inf/huge position, velocity, acceleration or control with a
+warning (and resets the state). Any such warning, or a non-finite state, marks the step as
+``diverged``: the episode terminates there with the task's ``diverged_reward``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+import pinocchio
+
+from trpl_ros.sim import robot
+from trpl_ros.sim.tasks.base import GoalSchedule, Readings, Task
+
+_DIVERGENCE_WARNINGS = np.array([
+    int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
+    int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoco.mjtWarning.mjWARN_BADCTRL),
+])
+
+
+@dataclasses.dataclass(frozen=True)
+class StepOut:
+    """Result of one control step (Gymnasium's tuple, named)."""
+
+    obs: np.ndarray
+    reward: float
+    terminated: bool
+    truncated: bool
+    info: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeMetrics:
+    """Summary of a finished (or running) episode.
+
+    Attributes
+    ----------
+    episode_return : float
+        Sum of the rewards so far.
+    length : int
+        Control steps executed.
+    energy : float
+        Sum over the executed steps of sum tau_policy^2, N^2 m^2.
+    final_position_error_m, final_rotation_error_rad : float
+        Errors of the last state against the goal in force at the last step.
+    success : bool
+        Task success at the end (False unless the full horizon ran without divergence).
+    diverged : bool
+    """
+
+    episode_return: float
+    length: int
+    energy: float
+    final_position_error_m: float
+    final_rotation_error_rad: float
+    success: bool
+    diverged: bool
+
+
+class PandaSim:
+    """One simulated Panda running episodes of ``task``.
+
+    Parameters
+    ----------
+    task : Task
+    seed : int, optional
+        Seeds the generator ``reset`` uses when it is given neither a context nor a generator.
+    models : (mujoco.MjModel, pinocchio.Model), optional
+        Reuse loaded models (``robot.load_models(task.scene)``); the MjModel's timestep is set
+        to the task's physics step, so share it only between sims of tasks with the same one.
+    """
+
+    def __init__(self, task: Task, seed: int | None = None, models=None):
+        self.task = task
+        self.model, self.pin_model = robot.load_models(task.scene) if models is None else models
+        self.model.opt.timestep = task.physics_dt_s
+        self.data = mujoco.MjData(self.model)
+        self._pin_data = self.pin_model.createData()
+        self._rng = np.random.default_rng(seed)
+        self._substeps = task.substeps
+        self._tip_site = self.model.site(robot.ROD_TIP_SITE).id
+        self._goal_mocap = int(self.model.body("goal").mocapid[0])
+        self._has_box = task.start_box_pose() is not None
+        if self._has_box:
+            joint = self.model.joint("box_joint")
+            self._box_qpos = int(joint.qposadr[0])
+            self._box_qvel = int(joint.dofadr[0])
+        self._start_q = task.start_q(self.pin_model)
+        horizon = task.horizon
+        # Episode log, row j = state at t_j; tau[j] is the policy torque of step j - 1.
+        self._q = np.zeros((horizon + 1, 7))
+        self._qd = np.zeros((horizon + 1, 7))
+        self._tau = np.zeros((horizon + 1, 7))
+        self._tip = np.zeros((horizon + 1, 3))
+        self._rot = np.zeros((horizon + 1, 3, 3))
+        self._box_pos = np.zeros((horizon + 1, 3))
+        self._box_quat = np.zeros((horizon + 1, 4))
+        self._rewards = np.zeros(horizon)
+        self._scored = 0
+        self._step_index = 0
+        self._diverged = False
+        self._schedule: GoalSchedule | None = None
+        self._current_goal_step = -1
+        self.context: np.ndarray | None = None
+
+    # -- episode ---------------------------------------------------------------------------------
+
+    def reset(self, context=None, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Start an episode: start configuration at rest, the context's goal, step index 0.
+
+        Parameters
+        ----------
+        context : array, shape [task.context_dim], optional
+            Drawn from ``rng`` when None.
+        rng : np.random.Generator, optional
+            Source of the context and of any random goal switch; the sim's own seeded
+            generator when None.
+
+        Returns
+        -------
+        obs : array, shape [task.obs_dim]
+        """
+        rng = self._rng if rng is None else rng
+        task = self.task
+        context = task.sample_context(rng) if context is None else task.check_context(context)
+        self.context = np.array(context, dtype=float)
+        self._schedule = task.goal_schedule(self.context, rng)
+        model, data = self.model, self.data
+        mujoco.mj_resetData(model, data)
+        data.qpos[:7] = self._start_q
+        if self._has_box:
+            pos, quat = task.start_box_pose()
+            data.qpos[self._box_qpos:self._box_qpos + 3] = pos
+            data.qpos[self._box_qpos + 3:self._box_qpos + 7] = quat
+        self._step_index = 0
+        self._scored = 0
+        self._diverged = False
+        self._current_goal_step = -1
+        self._show_goal(0)
+        mujoco.mj_forward(model, data)
+        self._record(0, np.zeros(7))
+        return self.observation()
+
+    @property
+    def step_index(self) -> int:
+        """Control steps executed in this episode (k of the current state's time t_k)."""
+        return self._step_index
+
+    @property
+    def time_s(self) -> float:
+        """Time t_k of the current state, s."""
+        return self.task.step_time_s(self._step_index)
+
+    @property
+    def done(self) -> bool:
+        """Whether the episode has ended (full horizon or divergence)."""
+        return self._diverged or self._step_index >= self.task.horizon
+
+    @property
+    def diverged(self) -> bool:
+        return self._diverged
+
+    @property
+    def goal_schedule(self) -> GoalSchedule:
+        return self._schedule
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint positions q [7] rad and velocities qd [7] rad/s at the current step."""
+        k = self._step_index
+        return self._q[k].copy(), self._qd[k].copy()
+
+    def readings(self, step_index: int | None = None) -> Readings:
+        """The logged state at ``t_step_index`` (default: the current step)."""
+        k = self._step_index if step_index is None else step_index
+        return Readings(
+            self._q[k], self._qd[k], self._tau[k], self._tip[k], self._rot[k],
+            self._box_pos[k] if self._has_box else None, self._box_quat[k] if self._has_box else None,
+        )
+
+    def observation(self) -> np.ndarray:
+        """Full observation [task.obs_dim] at the current step."""
+        k = self._step_index
+        return self.task.observation(self.readings(k), self._schedule.at(k), k)
+
+    def context_observation(self) -> np.ndarray:
+        """Context observation [task.context_obs_dim] of this episode."""
+        return self.task.context_observation(self._schedule)
+
+    # -- stepping --------------------------------------------------------------------------------
+
+    def step(self, tau_total) -> StepOut:
+        """Apply ``tau_total`` [7] N m (gravity compensation included) for one control step.
+
+        The torque is clipped to ``TAU_MAX`` and held for ``task.substeps`` physics steps.
+
+        Returns
+        -------
+        StepOut
+            ``info``: ``tau_policy`` [7] (applied torque minus g(q), N m), ``diverged``,
+            ``reward_terms``; at the end of the episode also ``success`` and ``metrics``.
+        """
+        tau_total = np.asarray(tau_total, dtype=float)
+        if tau_total.shape != (7,):
+            raise ValueError(f"tau_total: expected shape [7] (N m for panda_joint1..7), got {list(tau_total.shape)}")
+        k = self._step_index
+        self.advance(tau_total)
+        rewards, terms = self.score(k, k + 1)
+        terminated = self._diverged
+        truncated = not terminated and self._step_index >= self.task.horizon
+        info = {
+            "tau_policy": self._tau[k + 1].copy(),
+            "diverged": self._diverged,
+            "reward_terms": {name: float(value[0]) for name, value in terms.items()},
+        }
+        if terminated or truncated:
+            metrics = self.episode_metrics()
+            info["success"] = metrics.success
+            info["metrics"] = metrics
+        return StepOut(self.observation(), float(rewards[0]), terminated, truncated, info)
+
+    def advance(self, tau_total: np.ndarray) -> bool:
+        """Physics of one control step, without scoring it (the rollouts' fast path).
+
+        Parameters
+        ----------
+        tau_total : array, shape [7]
+            Torque in N m including gravity compensation; clipped to ``TAU_MAX``.
+
+        Returns
+        -------
+        bool
+            Whether the simulation diverged in this step (the episode then ends).
+        """
+        if self._diverged or self._step_index >= self.task.horizon:
+            raise RuntimeError(
+                f"step: the episode has ended (step {self._step_index} of {self.task.horizon}, "
+                f"diverged={self._diverged}); call reset() first"
+            )
+        k = self._step_index
+        model, data = self.model, self.data
+        tau = np.minimum(np.maximum(tau_total, -robot.TAU_MAX), robot.TAU_MAX)
+        gravity = pinocchio.computeGeneralizedGravity(self.pin_model, self._pin_data, self._q[k])
+        data.ctrl[:] = tau
+        mujoco.mj_step(model, data, self._substeps)
+        # mj_step leaves positions-dependent quantities (site poses) at the pre-step state.
+        mujoco.mj_kinematics(model, data)
+        self._step_index = k + 1
+        self._show_goal(k + 1)
+        self._record(k + 1, tau - gravity)
+        if data.warning.number[_DIVERGENCE_WARNINGS].any() or not math.isfinite(self._q[k + 1].sum() + self._qd[k + 1].sum()):
+            self._diverged = True
+        return self._diverged
+
+    def score(self, start: int, stop: int) -> tuple[np.ndarray, dict]:
+        """Rewards of the executed control steps ``start .. stop - 1``, in order.
+
+        Steps must be scored once each, in order (``start`` = steps scored so far). A step in
+        which the simulation diverged scores ``task.diverged_reward``.
+
+        Returns
+        -------
+        rewards : array, shape [stop - start]
+        terms : dict of str to array [stop - start]
+        """
+        if start != self._scored or not start <= stop <= self._step_index:
+            raise ValueError(
+                f"start, stop: expected {self._scored} <= stop <= {self._step_index} with start = "
+                f"{self._scored} (steps already scored), got {start}, {stop}"
+            )
+        steps = np.arange(start, stop)
+        rows = slice(start + 1, stop + 1)
+        readings = Readings(
+            self._q[rows], self._qd[rows], self._tau[rows], self._tip[rows], self._rot[rows],
+            self._box_pos[rows] if self._has_box else None, self._box_quat[rows] if self._has_box else None,
+        )
+        goal_pos, goal_quat = self._schedule.arrays(steps)
+        rewards, terms = self.task.step_rewards(readings, goal_pos, goal_quat, steps)
+        rewards = np.array(rewards, dtype=float).reshape(stop - start)
+        if self._diverged and stop == self._step_index and stop > start:
+            rewards[-1] = self.task.diverged_reward
+        self._rewards[start:stop] = rewards
+        self._scored = stop
+        return rewards, terms
+
+    def episode_metrics(self) -> EpisodeMetrics:
+        """Return, energy, final errors and success of the episode so far (scored steps)."""
+        k = self._step_index
+        readings = self.readings(k)
+        goal = self._schedule.at(max(k - 1, 0))
+        pos_err, rot_err = self.task.final_errors(readings, goal)
+        full = k >= self.task.horizon and not self._diverged
+        return EpisodeMetrics(
+            episode_return=float(self._rewards[:self._scored].sum()),
+            length=k,
+            energy=float((self._tau[1:k + 1] ** 2).sum()),
+            final_position_error_m=pos_err,
+            final_rotation_error_rad=rot_err,
+            success=bool(full and self.task.success(readings, goal)),
+            diverged=self._diverged,
+        )
+
+    # -- internals -------------------------------------------------------------------------------
+
+    def _record(self, row: int, tau_policy: np.ndarray) -> None:
+        data = self.data
+        self._q[row] = data.qpos[:7]
+        self._qd[row] = data.qvel[:7]
+        self._tau[row] = tau_policy
+        self._tip[row] = data.site_xpos[self._tip_site]
+        self._rot[row] = data.site_xmat[self._tip_site].reshape(3, 3)
+        if self._has_box:
+            a = self._box_qpos
+            self._box_pos[row] = data.qpos[a:a + 3]
+            self._box_quat[row] = data.qpos[a + 3:a + 7]
+
+    def _show_goal(self, step_index: int) -> None:
+        """Move the (contact-free) goal marker when the goal in force changes."""
+        schedule = self._schedule
+        if len(schedule.switch_steps) == 1 and self._current_goal_step == 0:
+            return
+        start = max(s for s in schedule.switch_steps if s <= step_index)
+        if start != self._current_goal_step:
+            goal = schedule.at(step_index)
+            self.data.mocap_pos[self._goal_mocap] = goal.pos
+            self.data.mocap_quat[self._goal_mocap] = goal.quat
+            self._current_goal_step = start
