@@ -55,6 +55,10 @@ def check_same_shape(name: str, value, reference: torch.Tensor) -> torch.Tensor:
 
 def check_bound(name: str, bound, batch_shape: torch.Size, like: torch.Tensor) -> torch.Tensor:
     """A positive bound, a float or a tensor broadcastable to ``[*B]``; returned as float64 [*B]."""
+    if isinstance(bound, (float, int)) and not isinstance(bound, bool):
+        if not (0.0 < float(bound) < float("inf")):
+            raise ValueError(f"{name}: expected a finite bound > 0, got {bound!r}")
+        return torch.full(batch_shape, float(bound), dtype=torch.float64, device=like.device)
     if isinstance(bound, torch.Tensor):
         value = bound.to(device=like.device, dtype=torch.float64)
     else:

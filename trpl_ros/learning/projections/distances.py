@@ -59,7 +59,11 @@ def kl_cov_part(cov: torch.Tensor, old_cov: torch.Tensor, chol_old: torch.Tensor
     if not bool(ok.all()):
         raise ValueError(f"cov: expected SPD matrices [*B, d, d]; {int((~ok).sum())} are not "
                          "(Cholesky failed)")
-    rel = whiten_left(chol_old, chol)
+    return kl_from_relative_factor(whiten_left(chol_old, chol))
+
+
+def kl_from_relative_factor(rel: torch.Tensor) -> torch.Tensor:
+    """``KL_cov`` [*B] from ``M = L_o^-1 L`` [*B, d, d] (lower triangular, positive diagonal)."""
     diag_sq = torch.diagonal(rel, dim1=-2, dim2=-1).square()
     off_diag = torch.tril(rel, diagonal=-1).square().sum((-2, -1))
     return 0.5 * (kl_kernel(diag_sq - 1.0).sum(-1) + off_diag)
@@ -99,7 +103,7 @@ def mean_part(kind: str, mean: torch.Tensor, old_mean: torch.Tensor, old_cov: to
 def old_cholesky(old_cov: torch.Tensor, diag: bool, name: str = "old_cov") -> torch.Tensor | None:
     """Cholesky factor of the old covariances (None for diag); raises if one is not SPD."""
     if diag:
-        if not bool((old_cov > 0).all()):
+        if not bool(old_cov.amin() > 0) or not bool(torch.isfinite(old_cov.sum())):
             raise ValueError(f"{name}: expected positive variances [*B, d]")
         return None
     chol, ok = cholesky(old_cov)
@@ -158,7 +162,7 @@ def cov_distance(kind: str, cov: torch.Tensor, old_cov: torch.Tensor,
         _checks.check_cov("cov", cov, batch_shape, cov.shape[-1], diag)
     cov64, old_cov64 = cov.to(_F64), old_cov.to(_F64)
     chol_old = old_cholesky(old_cov64, diag)
-    if diag and not bool((cov64 > 0).all()):
+    if diag and not bool(cov64.amin() > 0):
         raise ValueError("cov: expected positive variances [*B, d]")
     return cov_part(kind, cov64, old_cov64, chol_old, diag).to(cov.dtype)
 

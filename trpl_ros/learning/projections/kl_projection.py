@@ -16,6 +16,9 @@ unprojected divergence (s = 1), and
 
     dKL/ds = 0.5 s sum_i a_i^2 / t_i^2,   dKL/drho_i = -0.5 s^2 a_i / (t_i rho_i)^2.
 
+In terms of ``u_i = x_i / t_i = 1 - 1/t_i``: ``KL = 0.5 sum_i (log1p(x_i) - u_i)`` and
+``s dKL/ds = 0.5 sum_i u_i^2``, which is what the solver evaluates (four elementwise passes).
+
 Solver. Safeguarded Newton on ``F(v) = log KL(e^v) - log eps`` in ``v = log s``: near the old
 covariance ``KL ~ s^2``, so F is close to linear in v and Newton converges in a few steps; a
 bracket ``[v_lo, 0]`` with ``F(v_lo) <= 0 < F(0)`` catches every step that would leave it
@@ -25,12 +28,19 @@ and ``min(t, 1) >= 1/2`` for ``s <= 1/2`` give ``KL(s) <= s^2 sum_i a_i^2``, so
 (``|KL / eps - 1| <= 1e-12``) or a Newton step below 1e-15 in v; a state that does not stop in
 ``MAX_ITERATIONS`` takes the feasible bracket end ``s_lo`` and is counted as unconverged.
 
-Gradient. ``s*`` is differentiated implicitly through ``KL(s*, rho) = eps``:
-``ds/drho_i = -(dKL/drho_i) / (dKL/ds) = s a_i / (t_i rho_i)^2 / sum_j (a_j / t_j)^2``, and for full
-covariances ``ds/dW = U diag(ds/drho) U^T`` (the gradient of a spectral function, well defined
-even for repeated eigenvalues). The projected covariance itself is then formed with ordinary
-differentiable ops: ``W~ = W (s I + (1 - s) W)^-1`` (the matrix solved against has eigenvalues
-``s + (1 - s) rho_i``, bounded away from 0), ``Sigma~ = L_o W~ L_o^T``.
+Gradient. ``s*`` is differentiated implicitly through ``KL(s*, rho) = eps``. With
+``q_i = s + (1 - s) rho_i = t_i rho_i`` and ``w_i = (1 - rho_i) / q_i = a_i / t_i``:
+``ds/drho_i = -(dKL/drho_i) / (dKL/ds) = s w_i / (rho_i q_i) / sum_j w_j^2``. For full covariances
+the same spectral function as a matrix, ``ds/dW = s (W^-1 - I) A^-2 / sum_j w_j^2`` with
+``A = s I + (1 - s) W``: no eigenvectors, so it is well defined for repeated eigenvalues and
+costs two Cholesky solves. The projected covariance itself is formed with ordinary
+differentiable ops: ``W~ = A^-1 W`` (A has eigenvalues ``q_i >= min(s, rho_i)``),
+``Sigma~ = L_o W~ L_o^T``; diagonal: ``sigma~^2 = sigma^2 / q``.
+
+Full covariances are whitened through Cholesky factors: ``M = L_o^-1 L`` (``L L^T = Sigma``) is the
+Cholesky factor of ``W = M M^T``, gives the unprojected divergence without cancellation
+(``distances.kl_cov_part``) and ``W^-1`` for the backward; only the violating states pay for the
+eigenvalues (``eigvalsh``, no eigenvectors) that the scalar solve needs.
 """
 
 from __future__ import annotations
@@ -40,8 +50,8 @@ from dataclasses import dataclass
 
 import torch
 
-from trpl_ros.learning.projections.distances import kl_cov_part
-from trpl_ros.learning.projections.linalg import symmetrize, whiten_both
+from trpl_ros.learning.projections.distances import kl_from_relative_factor
+from trpl_ros.learning.projections.linalg import kl_kernel, symmetrize
 
 MAX_ITERATIONS = 100
 _F_TOL = 1e-12
@@ -58,15 +68,12 @@ class SolverInfo:
     """States that hit the iteration cap; they use the feasible bracket end."""
 
 
-def _kl_and_slope(s: torch.Tensor, ratio: torch.Tensor, ratio_m1: torch.Tensor
-                  ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``KL(s)`` and ``dKL/ds`` [n] for precision ratios ``r = ratio [n, d]``, ``a = ratio_m1``."""
-    s_col = s.unsqueeze(-1)
-    t = (1.0 - s_col) + s_col * ratio  # no cancellation: both terms are >= 0
-    x = s_col * ratio_m1
-    kl = 0.5 * (torch.log1p(x) - x / t).sum(-1)
-    slope = 0.5 * s * (ratio_m1 / t).square().sum(-1)
-    return kl, slope
+def _kl_and_slope(s: torch.Tensor, ratio_m1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``KL(s)`` and ``s dKL/ds`` [n] for ``a = ratio_m1 [n, d]`` (precision ratio minus one)."""
+    x = s.unsqueeze(-1) * ratio_m1
+    u = x / (1.0 + x)
+    kl = 0.5 * (torch.log1p(x).sum(-1) - u.sum(-1))
+    return kl, 0.5 * torch.linalg.vecdot(u, u)
 
 
 def solve_interpolation(ratio: torch.Tensor, bound: torch.Tensor,
@@ -81,82 +88,100 @@ def solve_interpolation(ratio: torch.Tensor, bound: torch.Tensor,
     bound : Tensor, shape [n]
         ``eps_Sigma``.
     """
+    tiny = torch.finfo(ratio.dtype).tiny
     ratio_m1 = ratio - 1.0
     log_eps = bound.log()
-    ones = torch.ones_like(bound)
-    kl_full, _ = _kl_and_slope(ones, ratio, ratio_m1)
+    kl_full, _ = _kl_and_slope(torch.ones_like(bound), ratio_m1)
     inside = ~(kl_full > bound)
-    sum_a2 = ratio_m1.square().sum(-1).clamp_min(torch.finfo(ratio.dtype).tiny)
-    lo = torch.minimum(torch.full_like(bound, math.log(0.5)), 0.5 * (log_eps - sum_a2.log()))
+    sum_a2 = torch.linalg.vecdot(ratio_m1, ratio_m1).clamp_min(tiny)
+    lo = (0.5 * (log_eps - sum_a2.log())).clamp_max(math.log(0.5))
     hi = torch.zeros_like(bound)
     # KL(s) ~ s^2 KL(1) near the old covariance: the Frobenius-like first guess.
-    v = (0.5 * (log_eps - kl_full.clamp_min(torch.finfo(ratio.dtype).tiny).log())).clamp(lo, hi)
+    v = (0.5 * (log_eps - kl_full.clamp_min(tiny).log())).clamp(lo, hi)
     v = torch.where(inside, hi, v)
-    done = inside.clone()
+    done = inside
     iterations = 0
     while iterations < max_iterations and not bool(done.all()):
         iterations += 1
-        s = v.exp()
-        kl, slope = _kl_and_slope(s, ratio, ratio_m1)
-        f = kl.clamp_min(torch.finfo(ratio.dtype).tiny).log() - log_eps
-        hi = torch.where(~done & (f > 0), v, hi)
-        lo = torch.where(~done & (f <= 0), v, lo)
-        step = f * kl / (s * slope).clamp_min(torch.finfo(ratio.dtype).tiny)
+        kl, slope = _kl_and_slope(v.exp(), ratio_m1)
+        f = kl.clamp_min(tiny).log() - log_eps
+        above = f > 0
+        hi = torch.where(above, v, hi)
+        lo = torch.where(above, lo, v)
+        step = f * kl / slope.clamp_min(tiny)
         newton = v - step
-        safe = (newton > lo) & (newton < hi)
-        candidate = torch.where(safe, newton, 0.5 * (lo + hi))
-        stopped = (f.abs() <= _F_TOL) | (step.abs() <= _STEP_TOL)
-        done = done | stopped
+        candidate = torch.where((newton > lo) & (newton < hi), newton, 0.5 * (lo + hi))
+        done = done | (f.abs() <= _F_TOL) | (step.abs() <= _STEP_TOL)
         v = torch.where(done, v, candidate)
     s = torch.where(done, v.exp(), lo.exp())
-    s = torch.where(inside, ones, s)
+    s = torch.where(inside, torch.ones_like(s), s)
     return s, SolverInfo(iterations=iterations, unconverged=int((~done).sum()))
 
 
-def _ds_drho(s: torch.Tensor, rho: torch.Tensor) -> torch.Tensor:
-    """Implicit derivative ``ds*/drho_i`` [n, d] (module docstring); 0 where ``s* = 1``."""
-    ratio_m1 = 1.0 / rho - 1.0
+def _solve_active(rho: torch.Tensor, bound: torch.Tensor, active: torch.Tensor
+                  ) -> tuple[torch.Tensor, SolverInfo]:
+    """Solve only the violating states (``rho [n, d]``, ``active [n]``); 1 for the rest."""
+    if bool(active.all()):
+        return solve_interpolation(rho.reciprocal(), bound)
+    s = torch.ones_like(bound)
+    if not bool(active.any()):
+        return s, SolverInfo(0, 0)
+    s_act, info = solve_interpolation(rho[active].reciprocal(), bound[active])
+    return s.masked_scatter(active, s_act), info
+
+
+def _spectral_weights(s: torch.Tensor, rho: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``q = s + (1 - s) rho`` [n, d] and ``s / sum_j w_j^2`` [n, 1] of the implicit gradient."""
     s_col = s.unsqueeze(-1)
-    t = (1.0 - s_col) + s_col / rho
-    denom = (ratio_m1 / t).square().sum(-1, keepdim=True).clamp_min(torch.finfo(rho.dtype).tiny)
-    grad = s_col * ratio_m1 / (t * rho).square() / denom
-    return torch.where(s_col < 1.0, grad, torch.zeros_like(grad))
+    q = s_col + (1.0 - s_col) * rho
+    w = (1.0 - rho) / q
+    scale = s_col / torch.linalg.vecdot(w, w).unsqueeze(-1).clamp_min(torch.finfo(rho.dtype).tiny)
+    return q, torch.where(s_col < 1.0, scale, torch.zeros_like(scale))
 
 
-class _ImplicitWeight(torch.autograd.Function):
-    """Identity on the solved ``s* [n]`` that gives it the implicit gradient w.r.t. its input.
-
-    ``rho [n, d]`` are the relative variances (eigenvalues of the whitened covariance) and
-    ``vecs [n, d, d]`` the eigenvectors, or None for diagonal covariances, where the input is
-    ``rho`` itself rather than the whitened matrix ``W = vecs diag(rho) vecs^T``.
-    """
+class _DiagWeight(torch.autograd.Function):
+    """Identity on the solved ``s* [n]``, carrying its implicit gradient w.r.t. ``rho [n, d]``."""
 
     @staticmethod
-    def forward(ctx, source, s, rho, vecs):
-        ctx.diag = vecs is None
-        ctx.save_for_backward(s, rho, vecs)
+    def forward(ctx, rho, s):
+        ctx.save_for_backward(rho, s)
         return s.clone()
 
     @staticmethod
     def backward(ctx, grad_s):
-        s, rho, vecs = ctx.saved_tensors
-        spectral = grad_s.unsqueeze(-1) * _ds_drho(s, rho)
-        if ctx.diag:
-            return spectral, None, None, None
-        return (vecs * spectral.unsqueeze(-2)) @ vecs.transpose(-1, -2), None, None, None
+        rho, s = ctx.saved_tensors
+        q, scale = _spectral_weights(s, rho)
+        ds_drho = scale * (1.0 - rho) / (q.square() * rho)
+        return grad_s.unsqueeze(-1) * ds_drho, None
 
 
-def _solve_active(ratio_active: torch.Tensor, bound: torch.Tensor, active: torch.Tensor
-                  ) -> tuple[torch.Tensor, SolverInfo]:
-    s = torch.ones_like(bound)
-    if not bool(active.any()):
-        return s, SolverInfo(0, 0)
-    s_act, info = solve_interpolation(ratio_active, bound[active])
-    return s.masked_scatter(active, s_act), info
+class _FullWeight(torch.autograd.Function):
+    """Identity on the solved ``s* [n]``, carrying its implicit gradient w.r.t. ``W [n, d, d]``.
+
+    ``chol_w`` is ``M``, the Cholesky factor of ``W``; ``rho`` its eigenvalues (ones where
+    ``s* = 1``, whose gradient is zero).
+    """
+
+    @staticmethod
+    def forward(ctx, whitened, s, rho, chol_w):
+        ctx.save_for_backward(whitened, s, rho, chol_w)
+        return s.clone()
+
+    @staticmethod
+    def backward(ctx, grad_s):
+        whitened, s, rho, chol_w = ctx.saved_tensors
+        _, scale = _spectral_weights(s, rho)
+        eye = torch.eye(whitened.shape[-1], dtype=whitened.dtype, device=whitened.device)
+        s_mat = s[:, None, None]
+        chol_a = torch.linalg.cholesky(s_mat * eye + (1.0 - s_mat) * whitened)
+        numer = torch.cholesky_inverse(chol_w) - eye
+        ds_dw = torch.cholesky_solve(torch.cholesky_solve(numer, chol_a), chol_a)
+        coef = (grad_s.unsqueeze(-1) * scale).unsqueeze(-1)
+        return coef * symmetrize(ds_dw), None, None, None
 
 
 def project_kl_cov(cov: torch.Tensor, old_cov: torch.Tensor, chol_old: torch.Tensor | None,
-                   bound: torch.Tensor, diag: bool
+                   bound: torch.Tensor, diag: bool, chol_new: torch.Tensor | None = None
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, SolverInfo, torch.Tensor]:
     """Projected covariances, unprojected ``KL_cov`` [n], violation mask [n], solver info and
     the interpolation weight ``s* = 1 / (1 + eta*)`` [n] (1 for states left alone).
@@ -168,31 +193,37 @@ def project_kl_cov(cov: torch.Tensor, old_cov: torch.Tensor, chol_old: torch.Ten
         Cholesky factor of ``old_cov``.
     bound : Tensor, shape [n]
         ``eps_Sigma``.
+    chol_new : Tensor, shape [n, d, d], optional
+        Cholesky factor of ``cov`` if the caller has it (differentiable).
     """
-    dist = kl_cov_part(cov, old_cov, chol_old, diag)
-    mask = (dist > bound).detach()
     if diag:
         rho = cov / old_cov
+        dist = 0.5 * kl_kernel(rho - 1.0).sum(-1)
+        mask = (dist > bound).detach()
         with torch.no_grad():
-            s, info = _solve_active(1.0 / rho[mask], bound, mask)
-        s = _ImplicitWeight.apply(rho, s, rho.detach(), None)
-        s_col = s.unsqueeze(-1)
-        proj = old_cov * (rho / (s_col + (1.0 - s_col) * rho))
-        return proj, dist, mask, info, s.detach()
-    whitened = whiten_both(chol_old, cov)
+            s, info = _solve_active(rho, bound, mask)
+        s_col = _DiagWeight.apply(rho, s).unsqueeze(-1)
+        proj = cov / (s_col + (1.0 - s_col) * rho)
+        return proj, dist, mask, info, s
+    if chol_new is None:
+        chol_new = torch.linalg.cholesky(cov)
+    rel = torch.linalg.solve_triangular(chol_old, chol_new, upper=False)
+    dist = kl_from_relative_factor(rel)
+    mask = (dist > bound).detach()
+    whitened = rel @ rel.transpose(-1, -2)
     n, dim = whitened.shape[0], whitened.shape[-1]
     with torch.no_grad():
-        rho = torch.ones(n, dim, dtype=cov.dtype, device=cov.device)
-        vecs = torch.eye(dim, dtype=cov.dtype, device=cov.device).expand(n, dim, dim).clone()
-        if bool(mask.any()):
-            rho_act, vecs_act = torch.linalg.eigh(whitened[mask])
-            rho[mask] = rho_act.clamp_min(torch.finfo(cov.dtype).tiny)
-            vecs[mask] = vecs_act
-        s, info = _solve_active(1.0 / rho[mask], bound, mask)
-    s = _ImplicitWeight.apply(whitened, s, rho, vecs)
+        tiny = torch.finfo(cov.dtype).tiny
+        if bool(mask.all()):
+            rho = torch.linalg.eigvalsh(whitened).clamp_min(tiny)
+        else:
+            rho = torch.ones(n, dim, dtype=cov.dtype, device=cov.device)
+            if bool(mask.any()):
+                rho[mask] = torch.linalg.eigvalsh(whitened[mask]).clamp_min(tiny)
+        s, info = _solve_active(rho, bound, mask)
+    s_mat = _FullWeight.apply(whitened, s, rho, rel.detach())[:, None, None]
     eye = torch.eye(dim, dtype=cov.dtype, device=cov.device)
-    s_mat = s[:, None, None]
-    system = s_mat * eye + (1.0 - s_mat) * whitened
-    proj_white = symmetrize(torch.linalg.solve(system, whitened))
+    chol_a = torch.linalg.cholesky(s_mat * eye + (1.0 - s_mat) * whitened)
+    proj_white = symmetrize(torch.cholesky_solve(whitened, chol_a))
     proj = symmetrize(chol_old @ proj_white @ chol_old.transpose(-1, -2))
-    return proj, dist, mask, info, s.detach()
+    return proj, dist, mask, info, s

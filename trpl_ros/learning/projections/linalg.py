@@ -23,7 +23,7 @@ def cholesky(matrix: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     use the mask to fall back for those states.
     """
     factor, info = torch.linalg.cholesky_ex(matrix)
-    ok = (info == 0) & torch.isfinite(factor).flatten(-2).all(-1)
+    ok = (info == 0) & torch.isfinite(factor.sum((-2, -1)))
     if not bool(ok.all()):
         eye = torch.eye(matrix.shape[-1], dtype=matrix.dtype, device=matrix.device)
         factor = torch.where(ok[..., None, None], factor, eye)

@@ -61,16 +61,12 @@ class ProjectionStats:
         }
 
 
-def _usable(mean: torch.Tensor, cov: torch.Tensor, kind: str, diag: bool) -> torch.Tensor:
-    """[n] mask of new distributions the projections can work with."""
-    finite = torch.isfinite(mean).all(-1)
-    if diag:
-        return finite & torch.isfinite(cov).all(-1) & (cov > 0).all(-1)
-    finite = finite & torch.isfinite(cov).flatten(-2).all(-1)
-    if kind == "frob":  # the Frobenius maths never factorizes Sigma; SPD-ness is the caller's
-        return finite
-    _, spd = cholesky(torch.where(finite[:, None, None], cov, torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)))
-    return finite & spd
+def _finite_rows(*tensors: torch.Tensor) -> torch.Tensor:
+    """[n] mask of rows whose entries are all finite (a NaN or inf makes the row sum non-finite)."""
+    total = 0.0
+    for tensor in tensors:
+        total = total + tensor.reshape(tensor.shape[0], -1).sum(-1)
+    return torch.isfinite(total)
 
 
 def project_with_stats(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mean: torch.Tensor,
@@ -92,18 +88,25 @@ def project_with_stats(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mea
     old_cov64 = old_cov.reshape(-1, *cov_tail).detach().to(_F64)
     if not diag:
         old_cov64 = symmetrize(old_cov64)
-    if not bool(torch.isfinite(old_mean64).all()):
+    if not bool(torch.isfinite(old_mean64.sum())):
         raise ValueError("old_mean: expected finite values [*B, d]")
     chol_old = old_cholesky(old_cov64, diag)
 
     mean64, cov64 = mean_in.to(_F64), cov_in.to(_F64)
     if not diag:
         cov64 = symmetrize(cov64)
-    usable = _usable(mean64.detach(), cov64.detach(), kind, diag)
-    all_usable = bool(usable.all())
-    if not all_usable:  # compute on the old values there, so forward and backward stay finite
+    usable = _finite_rows(mean64.detach(), cov64.detach())
+    chol_new = None
+    if diag:
+        usable = usable & (cov64.detach().amin(-1) > 0)
+    elif kind != "frob":  # the Frobenius maths never factorizes Sigma; SPD-ness is the caller's
+        chol_new, spd = cholesky(torch.where(usable[:, None, None], cov64, old_cov64))
+        usable = usable & spd
+    if not bool(usable.all()):  # compute on the old values there: forward and backward stay finite
         mean64 = torch.where(usable[:, None], mean64, old_mean64)
         cov64 = torch.where(usable.reshape(-1, *([1] * len(cov_tail))), cov64, old_cov64)
+        if chol_new is not None:
+            chol_new = torch.where(usable[:, None, None], chol_new, chol_old)
 
     dist_mu = mean_part(kind, mean64, old_mean64, old_cov64, chol_old, diag)
     proj_mean64, mean_mask = project_mean(mean64, old_mean64, dist_mu, eps_mu)
@@ -113,12 +116,11 @@ def project_with_stats(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mea
     elif kind == "w2":
         proj_cov64, _, cov_mask = project_w2_cov(cov64, old_cov64, chol_old, eps_cov, diag)
     else:
-        proj_cov64, _, cov_mask, info, _ = project_kl_cov(cov64, old_cov64, chol_old, eps_cov, diag)
+        proj_cov64, _, cov_mask, info, _ = project_kl_cov(cov64, old_cov64, chol_old, eps_cov, diag,
+                                                            chol_new)
         iterations, unconverged = info.iterations, info.unconverged
 
-    finite_out = (torch.isfinite(proj_mean64.detach()).all(-1)
-                  & torch.isfinite(proj_cov64.detach()).reshape(len(usable), -1).all(-1))
-    keep = usable & finite_out
+    keep = usable & _finite_rows(proj_mean64.detach(), proj_cov64.detach())
     cov_shape = (-1,) + (1,) * len(cov_tail)
     out_mean = torch.where(mean_mask[:, None], proj_mean64.to(mean.dtype), mean_in)
     out_cov = torch.where(cov_mask.reshape(cov_shape), proj_cov64.to(cov.dtype), cov_in)
