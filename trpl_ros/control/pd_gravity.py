@@ -18,6 +18,7 @@ fares (``test/control/test_pd_gravity.py`` checks the closed-loop spectral radiu
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pinocchio
@@ -125,13 +126,13 @@ class PDGravityController:
         # Fast path for the control loop: shapes checked here, finiteness once on the
         # unclipped torque (a NaN or inf in any input makes it non-finite; clipping would
         # hide an inf), the slow per-argument check only to name the culprit.
-        q, qd, q_des, qd_des = (np.asarray(x, dtype=float) for x in (q, qd, q_des, qd_des))
+        q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
+        q_des, qd_des = np.asarray(q_des, dtype=float), np.asarray(qd_des, dtype=float)
         if not (q.shape == qd.shape == q_des.shape == qd_des.shape == _SHAPE):
             self._check_all(q, qd, q_des, qd_des)
-        tau = self.kp * (q_des - q)
-        tau += self.kd * (qd_des - qd)
-        tau += pinocchio.computeGeneralizedGravity(self._model, self._data, q)
-        if not np.isfinite(tau.sum()):
+        tau = pinocchio.computeGeneralizedGravity(self._model, self._data, q) \
+            + self.kp * (q_des - q) + self.kd * (qd_des - qd)
+        if not math.isfinite(tau.sum()):
             self._check_all(q, qd, q_des, qd_des)
             raise ValueError(f"torque: non-finite result {tau.tolist()} from finite inputs")
         np.minimum(tau, self.tau_max, out=tau)
