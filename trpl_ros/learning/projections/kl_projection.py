@@ -76,7 +76,7 @@ def _kl_and_slope(s: torch.Tensor, ratio_m1: torch.Tensor) -> tuple[torch.Tensor
     return kl, 0.5 * torch.linalg.vecdot(u, u)
 
 
-def solve_interpolation(ratio: torch.Tensor, bound: torch.Tensor,
+def solve_interpolation(ratio: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor | None = None,
                         max_iterations: int = MAX_ITERATIONS
                         ) -> tuple[torch.Tensor, SolverInfo]:
     """``s* in (0, 1]`` [n] with ``KL(s*) = eps`` (1 where the unprojected KL is already inside).
@@ -87,11 +87,14 @@ def solve_interpolation(ratio: torch.Tensor, bound: torch.Tensor,
         Precision ratios ``r_i = 1 / rho_i`` (eigenvalues of the whitened new precision).
     bound : Tensor, shape [n]
         ``eps_Sigma``.
+    kl_full : Tensor, shape [n], optional
+        The unprojected ``KL(1)`` if the caller has it (saves one pass).
     """
     tiny = torch.finfo(ratio.dtype).tiny
     ratio_m1 = ratio - 1.0
     log_eps = bound.log()
-    kl_full, _ = _kl_and_slope(torch.ones_like(bound), ratio_m1)
+    if kl_full is None:
+        kl_full, _ = _kl_and_slope(torch.ones_like(bound), ratio_m1)
     inside = ~(kl_full > bound)
     sum_a2 = torch.linalg.vecdot(ratio_m1, ratio_m1).clamp_min(tiny)
     lo = (0.5 * (log_eps - sum_a2.log())).clamp_max(math.log(0.5))
@@ -118,15 +121,15 @@ def solve_interpolation(ratio: torch.Tensor, bound: torch.Tensor,
     return s, SolverInfo(iterations=iterations, unconverged=int((~done).sum()))
 
 
-def _solve_active(rho: torch.Tensor, bound: torch.Tensor, active: torch.Tensor
+def _solve_active(rho: torch.Tensor, bound: torch.Tensor, active: torch.Tensor, kl_full: torch.Tensor
                   ) -> tuple[torch.Tensor, SolverInfo]:
     """Solve only the violating states (``rho [n, d]``, ``active [n]``); 1 for the rest."""
     if bool(active.all()):
-        return solve_interpolation(rho.reciprocal(), bound)
+        return solve_interpolation(rho.reciprocal(), bound, kl_full)
     s = torch.ones_like(bound)
     if not bool(active.any()):
         return s, SolverInfo(0, 0)
-    s_act, info = solve_interpolation(rho[active].reciprocal(), bound[active])
+    s_act, info = solve_interpolation(rho[active].reciprocal(), bound[active], kl_full[active])
     return s.masked_scatter(active, s_act), info
 
 
@@ -201,7 +204,7 @@ def project_kl_cov(cov: torch.Tensor, old_cov: torch.Tensor, chol_old: torch.Ten
         dist = 0.5 * kl_kernel(rho - 1.0).sum(-1)
         mask = (dist > bound).detach()
         with torch.no_grad():
-            s, info = _solve_active(rho, bound, mask)
+            s, info = _solve_active(rho, bound, mask, dist.detach())
         s_col = _DiagWeight.apply(rho, s).unsqueeze(-1)
         proj = cov / (s_col + (1.0 - s_col) * rho)
         return proj, dist, mask, info, s
@@ -220,7 +223,7 @@ def project_kl_cov(cov: torch.Tensor, old_cov: torch.Tensor, chol_old: torch.Ten
             rho = torch.ones(n, dim, dtype=cov.dtype, device=cov.device)
             if bool(mask.any()):
                 rho[mask] = torch.linalg.eigvalsh(whitened[mask]).clamp_min(tiny)
-        s, info = _solve_active(rho, bound, mask)
+        s, info = _solve_active(rho, bound, mask, dist.detach())
     s_mat = _FullWeight.apply(whitened, s, rho, rel.detach())[:, None, None]
     eye = torch.eye(dim, dtype=cov.dtype, device=cov.device)
     chol_a = torch.linalg.cholesky(s_mat * eye + (1.0 - s_mat) * whitened)
