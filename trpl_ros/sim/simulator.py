@@ -25,10 +25,10 @@ import pinocchio
 from trpl_ros.sim import robot
 from trpl_ros.sim.tasks.base import GoalSchedule, Readings, Task
 
-_DIVERGENCE_WARNINGS = np.array([
-    int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
-    int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoco.mjtWarning.mjWARN_BADCTRL),
-])
+_BADQPOS = int(mujoco.mjtWarning.mjWARN_BADQPOS)
+_BADQVEL = int(mujoco.mjtWarning.mjWARN_BADQVEL)
+_BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
+_BADCTRL = int(mujoco.mjtWarning.mjWARN_BADCTRL)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,6 +99,15 @@ class PandaSim:
             self._box_qpos = int(joint.qposadr[0])
             self._box_qvel = int(joint.dofadr[0])
         self._start_q = task.start_q(self.pin_model)
+        # Views into MjData (its buffers never move), so logging a step does no slicing.
+        data = self.data
+        self._view_q, self._view_qd = data.qpos[:7], data.qvel[:7]
+        self._view_tip = data.site_xpos[self._tip_site]
+        self._view_rot = data.site_xmat[self._tip_site].reshape(3, 3)
+        self._view_ctrl = data.ctrl
+        if self._has_box:
+            self._view_box_pos = data.qpos[self._box_qpos:self._box_qpos + 3]
+            self._view_box_quat = data.qpos[self._box_qpos + 3:self._box_qpos + 7]
         horizon = task.horizon
         # Episode log, row j = state at t_j; tau[j] is the policy torque of step j - 1.
         self._q = np.zeros((horizon + 1, 7))
@@ -114,6 +123,7 @@ class PandaSim:
         self._diverged = False
         self._schedule: GoalSchedule | None = None
         self._current_goal_step = -1
+        self._switching = False
         self.context: np.ndarray | None = None
 
     # -- episode ---------------------------------------------------------------------------------
@@ -149,6 +159,7 @@ class PandaSim:
         self._scored = 0
         self._diverged = False
         self._current_goal_step = -1
+        self._switching = len(self._schedule.switch_steps) > 1
         self._show_goal(0)
         mujoco.mj_forward(model, data)
         self._record(0, np.zeros(7))
@@ -253,14 +264,19 @@ class PandaSim:
         model, data = self.model, self.data
         tau = np.minimum(np.maximum(tau_total, -robot.TAU_MAX), robot.TAU_MAX)
         gravity = pinocchio.computeGeneralizedGravity(self.pin_model, self._pin_data, self._q[k])
-        data.ctrl[:] = tau
+        self._view_ctrl[:] = tau
         mujoco.mj_step(model, data, self._substeps)
         # mj_step leaves positions-dependent quantities (site poses) at the pre-step state.
         mujoco.mj_kinematics(model, data)
         self._step_index = k + 1
-        self._show_goal(k + 1)
+        if self._switching:
+            self._show_goal(k + 1)
         self._record(k + 1, tau - gravity)
-        if data.warning.number[_DIVERGENCE_WARNINGS].any() or not math.isfinite(self._q[k + 1].sum() + self._qd[k + 1].sum()):
+        # MuJoCo checks positions, velocities, accelerations and controls inside mj_step; the
+        # velocity check here catches a state that went bad in the last physics step.
+        warnings = data.warning.number
+        qd_sq = self._view_qd @ self._view_qd
+        if warnings[_BADQPOS] or warnings[_BADQVEL] or warnings[_BADQACC] or warnings[_BADCTRL] or not math.isfinite(qd_sq):
             self._diverged = True
         return self._diverged
 
@@ -315,22 +331,18 @@ class PandaSim:
     # -- internals -------------------------------------------------------------------------------
 
     def _record(self, row: int, tau_policy: np.ndarray) -> None:
-        data = self.data
-        self._q[row] = data.qpos[:7]
-        self._qd[row] = data.qvel[:7]
+        self._q[row] = self._view_q
+        self._qd[row] = self._view_qd
         self._tau[row] = tau_policy
-        self._tip[row] = data.site_xpos[self._tip_site]
-        self._rot[row] = data.site_xmat[self._tip_site].reshape(3, 3)
+        self._tip[row] = self._view_tip
+        self._rot[row] = self._view_rot
         if self._has_box:
-            a = self._box_qpos
-            self._box_pos[row] = data.qpos[a:a + 3]
-            self._box_quat[row] = data.qpos[a + 3:a + 7]
+            self._box_pos[row] = self._view_box_pos
+            self._box_quat[row] = self._view_box_quat
 
     def _show_goal(self, step_index: int) -> None:
         """Move the (contact-free) goal marker when the goal in force changes."""
         schedule = self._schedule
-        if len(schedule.switch_steps) == 1 and self._current_goal_step == 0:
-            return
         start = max(s for s in schedule.switch_steps if s <= step_index)
         if start != self._current_goal_step:
             goal = schedule.at(step_index)

@@ -126,6 +126,8 @@ class Task:
         self.physics_dt_ns = timing.s_to_ns(physics_dt_s)
         self.substeps = timing.substeps(self.control_dt_ns, self.physics_dt_ns)
         self.diverged_reward = float(diverged_reward)
+        # t_0 .. t_horizon, computed once: the control loop looks its times up.
+        self._step_times_s = [timing.step_time_s(k, self.control_dt_ns) for k in range(self.horizon + 1)]
 
     @property
     def control_dt_s(self) -> float:
@@ -144,6 +146,8 @@ class Task:
 
     def step_time_s(self, step_index: int) -> float:
         """Time t_k of control step k, s (``trpl_ros.sim.timing.step_time_s``)."""
+        if 0 <= step_index <= self.horizon:
+            return self._step_times_s[step_index]
         return timing.step_time_s(step_index, self.control_dt_ns)
 
     # -- what subclasses provide ----------------------------------------------------------------

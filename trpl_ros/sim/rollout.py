@@ -1,0 +1,362 @@
+"""Batched in-process MP episodes on a pool of worker processes (MP3 and MP3-BB).
+
+Design: the parent owns the policy and the movement primitive, the workers own the physics.
+At each replanning step k (every ``replan_every`` control steps; only k = 0 for MP3-BB) the
+parent evaluates ``weights = policy(obs)`` for the whole batch in one call, turns the weights
+into desired-trajectory segments with ``plan_segment`` (one batched MP call), and sends each
+worker the segments of its episodes; the workers run their episodes' k .. k + n - 1 control
+steps (``rollout_worker.EpisodeWorker``) and return observations, states and segment returns.
+MP3-BB is therefore two round trips per batch (reset, one segment), and torch never runs in a
+worker. Episodes are spread over the workers in contiguous blocks; episode i draws its context
+(and goal switch) from ``np.random.default_rng([seed, i])``, so results are bit-identical for any
+number of workers, including ``num_workers=0`` (everything in this process).
+
+Conditioning: with ``condition_on_desired`` (the thesis' choice, default) a segment starts
+from the last desired (q, qd) at t_k, i.e. the end knot of the previous segment; otherwise from
+the measured state. At k = 0 both are the start configuration at rest.
+
+Invalid trajectories: with ``invalid_trajectory="penalize"`` a segment whose desired positions
+leave the joint limits is not executed; the episode ends there and that segment's return is
+the thesis' penalty -(sum of the violations, rad). ``"execute"`` (default) runs it anyway.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing
+import os
+
+import numpy as np
+
+from trpl_ros.control import GAINS_100HZ, GAINS_THESIS_50HZ, PDGains
+from trpl_ros.sim import timing
+from trpl_ros.sim.planning import plan_segment, segment_length
+from trpl_ros.sim.rollout_worker import EpisodeWorker, serve
+from trpl_ros.sim.tasks import make_task
+from trpl_ros.sim.tasks.rewards import trajectory_limit_violation
+
+INVALID_MODES = ("execute", "penalize")
+OBSERVATION_MODES = ("auto", "context", "full")
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """What an MP rollout runs; every field is plain data (it travels to the workers)."""
+
+    task: str = "reach_dense"
+    """Task name of ``trpl_ros.sim.tasks.make_task``."""
+    task_overrides: dict = dataclasses.field(default_factory=dict)
+    """Keyword overrides of the task (``horizon``, ``control_dt_s``, ``physics_dt_s``, ...)."""
+    replan_every: int | None = None
+    """Control steps between replanning instants; None = the horizon (MP3-BB)."""
+    condition_on_desired: bool = True
+    """Start each segment from the last desired state (thesis) instead of the measured one."""
+    observation: str = "auto"
+    """Policy input: "context" (the context observation), "full", or "auto" = context for
+    MP3-BB, full when replanning."""
+    kp: tuple | None = None
+    """PD stiffness [7] N m/rad; None = the preset made for the task's control period
+    (``GAINS_THESIS_50HZ`` at 20 ms, ``GAINS_100HZ`` at 10 ms)."""
+    kd: tuple | None = None
+    """PD damping [7] N m s/rad; None as for ``kp``."""
+    mp_dt_s: float | None = None
+    """Knot spacing of the planned segments (a divisor of the control period); None = it."""
+    invalid_trajectory: str = "execute"
+    """"execute" or "penalize" desired trajectories that leave the joint limits."""
+
+    def __post_init__(self):
+        if self.observation not in OBSERVATION_MODES:
+            raise ValueError(f"observation: expected one of {OBSERVATION_MODES}, got {self.observation!r}")
+        if self.invalid_trajectory not in INVALID_MODES:
+            raise ValueError(f"invalid_trajectory: expected one of {INVALID_MODES}, got {self.invalid_trajectory!r}")
+        if (self.kp is None) != (self.kd is None):
+            raise ValueError("kp, kd: give both gain vectors or neither")
+
+    def gains(self, control_dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(kp, kd) for a control period: the configured ones or the matching preset."""
+        if self.kp is not None:
+            return np.asarray(self.kp, dtype=float), np.asarray(self.kd, dtype=float)
+        preset: PDGains
+        for preset in (GAINS_THESIS_50HZ, GAINS_100HZ):
+            if timing.s_to_ns(preset.control_dt_s) == timing.s_to_ns(control_dt_s):
+                return preset.kp.copy(), preset.kd.copy()
+        raise ValueError(
+            f"kp, kd: no gain preset for a control period of {control_dt_s} s (presets: 0.02 s, "
+            f"0.01 s); give the gains explicitly"
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class SegmentBatch:
+    """The samples of one replanning step (one per episode still running at its start).
+
+    Attributes
+    ----------
+    step_index : int
+        Control step k of the replanning instant.
+    episodes : array of int, shape [A]
+        Indices (in the batch) of the episodes that ran this segment.
+    observations : array, shape [A, obs_dim]
+        Policy input at t_k.
+    weights : array, shape [A, num_params]
+        MP weights the policy returned.
+    returns : array, shape [A]
+        Sum of the rewards of the segment's steps (or the invalid-trajectory penalty).
+    done : array of bool, shape [A]
+        Whether the episode ended in (or with) this segment.
+    """
+
+    step_index: int
+    episodes: np.ndarray
+    observations: np.ndarray
+    weights: np.ndarray
+    returns: np.ndarray
+    done: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutBatch:
+    """A batch of MP episodes: its segments and per-episode outcomes (arrays [E]).
+
+    ``energy`` is sum_t sum_j tau_policy^2 (N^2 m^2); final errors are against the goal in
+    force at the last step (rotation 0 for reach); ``invalid`` marks episodes ended by an
+    invalid trajectory, ``diverged`` by a diverging simulation or a failing controller.
+    """
+
+    segments: list[SegmentBatch]
+    contexts: np.ndarray
+    returns: np.ndarray
+    success: np.ndarray
+    energy: np.ndarray
+    final_position_error_m: np.ndarray
+    final_rotation_error_rad: np.ndarray
+    lengths: np.ndarray
+    diverged: np.ndarray
+    invalid: np.ndarray
+    errors: dict
+
+
+class RolloutPool:
+    """Worker processes that simulate MP episodes of one task configuration.
+
+    Parameters
+    ----------
+    config : RolloutConfig
+    num_workers : int, optional
+        Processes; default one per core (``os.cpu_count()``); 0 runs everything in this process.
+    start_method : {"forkserver", "spawn"}
+        Never "fork": the parent may hold torch threads.
+    """
+
+    def __init__(self, config: RolloutConfig, num_workers: int | None = None, start_method: str = "forkserver"):
+        if start_method not in ("forkserver", "spawn"):
+            raise ValueError(f"start_method: expected 'forkserver' or 'spawn', got {start_method!r}")
+        self.config = config
+        self.task = make_task(config.task, **config.task_overrides)
+        self.num_workers = (os.cpu_count() or 1) if num_workers is None else int(num_workers)
+        if self.num_workers < 0:
+            raise ValueError(f"num_workers: expected an integer >= 0, got {num_workers}")
+        kp, kd = config.gains(self.task.control_dt_s)
+        self._local = None
+        self._connections = []
+        self._processes = []
+        if self.num_workers == 0:
+            self._local = EpisodeWorker(config.task, dict(config.task_overrides), kp, kd)
+            return
+        context = multiprocessing.get_context(start_method)
+        for _ in range(self.num_workers):
+            parent_end, child_end = context.Pipe()
+            process = context.Process(
+                target=serve, args=(child_end, config.task, dict(config.task_overrides), kp, kd), daemon=True
+            )
+            process.start()
+            child_end.close()
+            self._connections.append(parent_end)
+            self._processes.append(process)
+
+    # -- plumbing --------------------------------------------------------------------------------
+
+    def _call(self, requests: list[tuple[int, str, tuple]]) -> list:
+        """Send (worker, method, args) requests, then collect the answers in order."""
+        if self._local is not None:
+            return [getattr(self._local, method)(*args) for _, method, args in requests]
+        for worker, method, args in requests:
+            self._connections[worker].send((method, args))
+        answers = []
+        for worker, _, _ in requests:
+            status, value = self._connections[worker].recv()
+            if status != "ok":
+                raise RuntimeError(f"rollout worker {worker} failed:\n{value}")
+            answers.append(value)
+        return answers
+
+    def _blocks(self, indices: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """(worker, positions into ``indices``) for the episodes ``indices``, contiguous blocks."""
+        workers = max(self.num_workers, 1)
+        owner = indices * workers // max(self._num_episodes, 1)
+        return [(w, np.flatnonzero(owner == w)) for w in range(workers) if np.any(owner == w)]
+
+    def close(self) -> None:
+        """Stop the worker processes."""
+        for connection in self._connections:
+            try:
+                connection.send(None)
+                connection.close()
+            except (BrokenPipeError, OSError):
+                pass
+        for process in self._processes:
+            process.join(timeout=5)
+            if process.is_alive():
+                process.terminate()
+        self._connections, self._processes = [], []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- episodes --------------------------------------------------------------------------------
+
+    def run(self, policy, mp, num_episodes: int, seed: int, contexts=None) -> RolloutBatch:
+        """Run ``num_episodes`` MP episodes.
+
+        Parameters
+        ----------
+        policy : callable
+            ``policy(obs [A, obs_dim] float64 numpy) -> weights [A, mp.num_params]`` (numpy or
+            torch), called once per replanning step for all running episodes.
+        mp : ProDMP or ProMP
+            Its ``tau`` is normally the task's episode duration.
+        num_episodes : int
+        seed : int
+            Episode i uses ``np.random.default_rng([seed, i])``.
+        contexts : array, shape [num_episodes, context_dim], optional
+            Fixed contexts instead of sampled ones.
+
+        Returns
+        -------
+        RolloutBatch
+        """
+        if int(num_episodes) != num_episodes or num_episodes < 1:
+            raise ValueError(f"num_episodes: expected an integer >= 1, got {num_episodes}")
+        task, config = self.task, self.config
+        n = int(num_episodes)
+        if contexts is not None:
+            contexts = np.asarray(contexts, dtype=float)
+            if contexts.shape != (n, task.context_dim):
+                raise ValueError(f"contexts: expected shape [{n}, {task.context_dim}], got {list(contexts.shape)}")
+        self._num_episodes = n
+        all_episodes = np.arange(n)
+        seeds = [[int(seed), i] for i in range(n)]
+        requests = []
+        blocks = self._blocks(all_episodes)
+        for worker, rows in blocks:
+            requests.append((worker, "reset", (
+                rows.tolist(), [seeds[i] for i in rows],
+                [None if contexts is None else contexts[i] for i in rows],
+            )))
+        state = _merge(self._call(requests), blocks, n)
+        use_context = config.observation == "context" or (config.observation == "auto" and config.replan_every is None)
+        obs_key = "context_obs" if use_context else "obs"
+        obs, q_meas, qd_meas = state[obs_key], state["q"], state["qd"]
+        q_des, qd_des = q_meas.copy(), qd_meas.copy()
+
+        returns = np.zeros(n)
+        done = np.zeros(n, bool)
+        metrics = {name: np.zeros(n) for name in _METRICS}
+        metrics["success"] = np.zeros(n, bool)
+        metrics["length"] = np.zeros(n, int)
+        diverged, invalid = np.zeros(n, bool), np.zeros(n, bool)
+        errors: dict[int, str] = {}
+        segments = []
+        k = 0
+        while k < task.horizon and not done.all():
+            active = np.flatnonzero(~done)
+            seg_obs = obs[active].copy()
+            weights = np.asarray(_to_numpy(policy(seg_obs)), dtype=float)
+            if weights.shape != (active.size, mp.num_params):
+                raise ValueError(
+                    f"policy: expected weights of shape [{active.size}, {mp.num_params}], got {list(weights.shape)}"
+                )
+            steps = segment_length(k, config.replan_every, task.horizon)
+            q_b, qd_b = (q_des, qd_des) if config.condition_on_desired else (q_meas, qd_meas)
+            segment = plan_segment(mp, weights, k, q_b[active], qd_b[active], task, steps, config.mp_dt_s)
+            seg_returns = np.zeros(active.size)
+            seg_done = np.zeros(active.size, bool)
+            execute = np.ones(active.size, bool)
+            if config.invalid_trajectory == "penalize":
+                violation = trajectory_limit_violation(segment.positions)
+                execute = violation <= 0.0
+                stopped = active[~execute]
+                if stopped.size:
+                    seg_returns[~execute] = -violation[~execute]
+                    seg_done[~execute] = True
+                    returns[stopped] += seg_returns[~execute]
+                    invalid[stopped] = True
+                    done[stopped] = True
+                    blocks = self._blocks(stopped)
+                    ended = _merge(self._call([
+                        (w, "metrics", (stopped[pos].tolist(),)) for w, pos in blocks
+                    ]), blocks, stopped.size)
+                    for name in metrics:
+                        metrics[name][stopped] = ended[name]
+            rows = np.flatnonzero(execute)
+            if rows.size:
+                episodes = active[rows]
+                blocks = self._blocks(episodes)
+                result = _merge(self._call([
+                    (w, "run_segment", (episodes[pos].tolist(), k, steps, segment.times_s,
+                                        segment.positions[rows[pos]], segment.velocities[rows[pos]]))
+                    for w, pos in blocks
+                ]), blocks, episodes.size)
+                seg_returns[rows] = result["returns"]
+                seg_done[rows] = result["done"]
+                returns[episodes] += result["returns"]
+                if not use_context:
+                    obs[episodes] = result["obs"]
+                q_meas[episodes], qd_meas[episodes] = result["q"], result["qd"]
+                q_des[episodes] = segment.positions[rows, -1]
+                qd_des[episodes] = segment.velocities[rows, -1]
+                ended = result["done"]
+                finished = episodes[ended]
+                done[finished] = True
+                diverged[finished] = result["diverged"][ended]
+                for name in metrics:
+                    metrics[name][finished] = result[name][ended]
+                for pos, message in result["errors"].items():
+                    errors[int(episodes[pos])] = message
+            segments.append(SegmentBatch(k, active, seg_obs, weights, seg_returns, seg_done))
+            k += steps
+        return RolloutBatch(
+            segments=segments, contexts=state["context"], returns=returns, success=metrics["success"],
+            energy=metrics["energy"], final_position_error_m=metrics["final_position_error_m"],
+            final_rotation_error_rad=metrics["final_rotation_error_rad"], lengths=metrics["length"],
+            diverged=diverged, invalid=invalid, errors=errors,
+        )
+
+
+_METRICS = ("energy", "final_position_error_m", "final_rotation_error_rad")
+
+
+def _to_numpy(value) -> np.ndarray:
+    """A numpy view of a policy's output (torch tensors are detached and moved to the CPU)."""
+    if hasattr(value, "detach"):
+        value = value.detach().cpu().numpy()
+    return np.asarray(value)
+
+
+def _merge(answers: list[dict], blocks: list[tuple[int, np.ndarray]], size: int) -> dict:
+    """Per-worker answers (dicts of arrays over each block) -> one dict of arrays [size, ...]."""
+    merged: dict = {}
+    for answer, (_, positions) in zip(answers, blocks):
+        for name, value in answer.items():
+            if name == "errors":
+                merged.setdefault(name, {}).update({int(positions[i]): m for i, m in value.items()})
+                continue
+            value = np.asarray(value)
+            if name not in merged:
+                merged[name] = np.zeros((size,) + value.shape[1:], dtype=value.dtype)
+            merged[name][positions] = value
+    merged.setdefault("errors", {})
+    return merged
