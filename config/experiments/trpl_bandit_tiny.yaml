@@ -9,7 +9,7 @@ algorithm:
   surrogate: trpl
   projection: kl
   mean_bound: 0.1
-  cov_bound: 0.05
+  cov_bound: 0.01
   trust_region_coef: 10.0
   gamma: 0.99
   epochs: 10

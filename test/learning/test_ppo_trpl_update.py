@@ -17,7 +17,7 @@ torch.set_num_threads(1)
 BANDIT = ["env.id=trpl_ros/ContextualBandit-v0", "env.num_envs=8", "trainer.samples_per_iteration=256",
           "policy.hidden=[32,32]", "value.hidden=[32,32]", "algorithm.num_minibatches=4",
           "trainer.eval_every=0", "trainer.eval_episodes=32", "trainer.tensorboard=false"]
-TRPL = ["algorithm.surrogate=trpl", "algorithm.mean_bound=0.1", "algorithm.cov_bound=0.05", "algorithm.lr=3e-3",
+TRPL = ["algorithm.surrogate=trpl", "algorithm.mean_bound=0.1", "algorithm.cov_bound=0.01", "algorithm.lr=3e-3",
         "algorithm.trust_region_coef=10"]
 
 
@@ -111,7 +111,7 @@ def test_trpl_improves_and_keeps_the_bound_on_every_batch(kind):
     trainer = _trainer(*TRPL, f"algorithm.projection={kind}", iterations=15)
     cfg = trainer.cfg.algorithm
     before = trainer.evaluate()["eval/return_mean"]
-    projected = []
+    projected, mean_active, cov_active = [], [], []
     for _ in range(15):
         m = trainer.train_iteration()
         assert m["policy/mean_dist_max"] <= cfg.mean_bound * (1 + 1e-9), m
@@ -119,7 +119,10 @@ def test_trpl_improves_and_keeps_the_bound_on_every_batch(kind):
         if kind == "kl":
             assert m["policy/kl_max"] <= _kl_forward_bound(cfg.mean_bound, cfg.cov_bound) * (1 + 1e-9), m
         projected.append(m["policy/frac_projected"])
-    assert max(projected) > 0.0  # the bound was active, so the check above is not vacuous
+        mean_active.append(m["projection/mean_projected_fraction"])
+        cov_active.append(m["projection/cov_projected_fraction"])
+    # Both bounds were active on some batch, so the checks above are not vacuous.
+    assert max(projected) > 0.0 and max(mean_active) > 0.0 and max(cov_active) > 0.0
     after = trainer.evaluate()["eval/return_mean"]
     assert before < -0.5 and after > -0.05, (before, after)
 
@@ -129,8 +132,8 @@ def test_trpl_full_covariance_keeps_the_bound():
     for _ in range(4):
         m = trainer.train_iteration()
         assert m["policy/mean_dist_max"] <= 0.1 * (1 + 1e-9)
-        assert m["policy/cov_dist_max"] <= 0.05 * (1 + 1e-9)
-        assert m["policy/kl_max"] <= _kl_forward_bound(0.1, 0.05) * (1 + 1e-9)
+        assert m["policy/cov_dist_max"] <= 0.01 * (1 + 1e-9)
+        assert m["policy/kl_max"] <= _kl_forward_bound(0.1, 0.01) * (1 + 1e-9)
 
 
 def test_entropy_control_keeps_entropy_above_the_schedule():
