@@ -1,0 +1,309 @@
+"""The off-policy Vlearn training loop on a Gymnasium vector env (thesis Algorithm 1).
+
+An epoch is ``algorithm.updates_per_epoch`` times: one vector-env step (num_envs transitions
+into the replay buffer, behaviour log-densities included), then one update (critics every
+time, the policy every ``policy_update_interval``-th). After the epoch pi_old <- pi_phi, then
+evaluation / logging / checkpoints, exactly as in the on-policy ``Trainer`` and with the same
+callbacks (``CsvLogger``, ``TensorBoardLogger``, ``ProgressBar``, ``CheckpointCallback``).
+
+Reproducibility follows ``Trainer``: each epoch resets the environments with seeds derived
+from (seed, epoch), so episodes never cross epochs; a checkpoint holds the networks, targets,
+pi_old, optimizer moments, the replay buffer and the generator, so resuming at epoch i
+reproduces the uninterrupted run. (Episodes longer than updates_per_epoch steps are cut at the
+epoch end; their last transition is not terminal, so the critic simply bootstraps there.)
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+import numpy as np
+import torch
+import yaml
+
+import trpl_ros.learning.envs  # noqa: F401  (registers the built-in test problems)
+from trpl_ros.learning.algorithms.vlearn import ReplayBatch, ReplayBuffer, VlearnConfig, make_agent, squash
+from trpl_ros.learning.checkpoint import (CheckpointError, load_checkpoint, load_module, load_optimizer,
+                                          module_tensors, optimizer_tensors, save_checkpoint)
+from trpl_ros.learning.config import (ConfigError, EnvConfig, PolicyConfig, ValueConfig, apply_overrides,
+                                      from_dict, to_dict)
+from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
+from trpl_ros.learning.trainer import (CheckpointCallback, Trainer, build_policy, clip_to_box, derived_seeds,
+                                       evaluate_policy, make_vector_env)
+
+_COLLECT = 0
+
+
+@dataclass
+class VlearnTrainerConfig:
+    iterations: int = 100
+    """Epochs (each ``algorithm.updates_per_epoch`` env steps and updates)."""
+    eval_every: int = 10
+    """Evaluate every this many epochs (0: never; the last epoch is always evaluated)."""
+    eval_episodes: int = 10
+    """Episodes per evaluation (squashed mean action, frozen normalizer)."""
+    checkpoint_every: int = 10
+    """Write ``latest`` every this many epochs (and at the end)."""
+    save_buffer: bool = True
+    """Store the replay buffer in checkpoints (needed for an exact resume; up to buffer_size rows)."""
+    out_dir: str = "runs/vlearn"
+    """Run directory: checkpoints/, progress.csv, tb/."""
+    progress_bar: bool = True
+    """Show a tqdm progress bar (only on a terminal)."""
+    tensorboard: bool = True
+    """Write TensorBoard events to out_dir/tb."""
+    torch_threads: int = 1
+    """torch.set_num_threads; 1 keeps runs bit-reproducible."""
+
+
+@dataclass
+class VlearnExperimentConfig:
+    name: str = "vlearn"
+    """Experiment name (logged)."""
+    seed: int = 0
+    """Seed of network init, action sampling, replay sampling and environment resets."""
+    env: EnvConfig = field(default_factory=lambda: EnvConfig(num_envs=1))
+    policy: PolicyConfig = field(default_factory=lambda: PolicyConfig(activation="relu"))
+    value: ValueConfig = field(default_factory=lambda: ValueConfig(activation="relu"))
+    algorithm: VlearnConfig = field(default_factory=VlearnConfig)
+    trainer: VlearnTrainerConfig = field(default_factory=VlearnTrainerConfig)
+
+
+def is_vlearn_config(data: dict) -> bool:
+    """Whether a raw config mapping asks for Vlearn (``algorithm: {name: vlearn, ...}``)."""
+    algorithm = data.get("algorithm") if isinstance(data, dict) else None
+    return isinstance(algorithm, dict) and algorithm.get("name") == "vlearn"
+
+
+def read_config_data(path: str | Path | None, overrides: list[str] | None = None) -> dict:
+    """The raw mapping of YAML ``path`` (empty without one) with ``overrides`` applied."""
+    data: dict = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"config: no such file {path}")
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as err:
+            raise ConfigError(f"config {path}: not valid YAML ({str(err).splitlines()[0]})") from None
+    return apply_overrides(data, overrides or [])
+
+
+def load_vlearn_config(path: str | Path | None = None, overrides: list[str] | None = None) -> VlearnExperimentConfig:
+    """A ``VlearnExperimentConfig`` from YAML ``path`` (or defaults) plus ``key=value`` overrides."""
+    return from_dict(VlearnExperimentConfig, read_config_data(path, overrides))
+
+
+class _SquashedMode:
+    """Adapter for ``evaluate_policy``: the mode of a tanh-squashed policy is squash(mean)."""
+
+    def __init__(self, policy, low: torch.Tensor, high: torch.Tensor, enabled: bool):
+        self.policy, self.low, self.high, self.enabled = policy, low, high, enabled
+
+    def mode(self, obs: torch.Tensor) -> torch.Tensor:
+        mean = self.policy.mode(obs)
+        return squash(mean, self.low, self.high) if self.enabled else mean
+
+
+class VlearnTrainer:
+    """Owns the environments, the agent, the replay buffer and the RNG of one Vlearn run.
+
+    Parameters
+    ----------
+    cfg : VlearnExperimentConfig
+    callbacks : sequence of callbacks, optional
+        Extra callbacks (``on_train_start`` / ``on_iteration_end`` / ``on_train_end``).
+    default_callbacks : bool
+        If False, only ``callbacks`` run.
+    """
+
+    def __init__(self, cfg: VlearnExperimentConfig, callbacks: Sequence[Any] = (), default_callbacks: bool = True):
+        self.cfg = cfg
+        a, t = cfg.algorithm, cfg.trainer
+        for name in ("batch_size", "buffer_size", "updates_per_epoch"):
+            if getattr(a, name) < 1:
+                raise ValueError(f"algorithm.{name}: expected a positive int, got {getattr(a, name)}")
+        torch.set_num_threads(t.torch_threads)
+        torch.manual_seed(cfg.seed)
+        self.envs = make_vector_env(cfg.env.id, cfg.env.num_envs, cfg.env.kwargs)
+        self.eval_envs = make_vector_env(cfg.env.id, max(t.eval_episodes, 1), cfg.env.kwargs)
+        space = self.envs.single_action_space
+        obs_dim, act_dim = self.envs.single_observation_space.shape[0], space.shape[0]
+        self.low = torch.as_tensor(space.low, dtype=torch.float32)
+        self.high = torch.as_tensor(space.high, dtype=torch.float32)
+        if a.squash and not (torch.isfinite(self.low).all() and torch.isfinite(self.high).all()):
+            raise ValueError(f"algorithm.squash: {cfg.env.id} has unbounded actions {space}; set squash=false")
+        self.agent = make_agent(build_policy(cfg, obs_dim, act_dim), obs_dim, cfg.value.hidden, cfg.value.activation,
+                                a, cfg.policy.normalize_obs, cfg.policy.obs_clip)
+        self.buffer = ReplayBuffer(a.buffer_size, obs_dim, act_dim)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.iteration = 0
+        self.env_steps = 0
+        self.best: Optional[list[float]] = None
+        self.out_dir = Path(t.out_dir)
+        self.callbacks: list[Any] = []
+        if default_callbacks:
+            self.callbacks.append(CsvLogger(self.out_dir / "progress.csv"))
+            if t.tensorboard:
+                self.callbacks.append(TensorBoardLogger(self.out_dir / "tb"))
+            self.callbacks += [CheckpointCallback(), ProgressBar(t.progress_bar)]
+        self.callbacks += list(callbacks)
+
+    @property
+    def policy(self):
+        """pi_phi (a ``GaussianPolicy`` over pre-squash actions)."""
+        return self.agent.policy
+
+    def env_actions(self, actions: torch.Tensor) -> np.ndarray:
+        """Pre-squash actions u [n, d] -> what the env is given (squashed, then clipped to the box)."""
+        if self.cfg.algorithm.squash:
+            actions = squash(actions, self.low, self.high)
+        return clip_to_box(actions, self.envs.single_action_space)
+
+    # ---------------------------------------------------------------- one epoch
+    def train_iteration(self) -> dict[str, float]:
+        """One epoch of Algorithm 1 (+ evaluation when due); advances ``iteration``."""
+        cfg, a = self.cfg, self.cfg.algorithm
+        n_envs = cfg.env.num_envs
+        obs_np, _ = self.envs.reset(seed=derived_seeds(cfg.seed, _COLLECT, self.iteration, n=n_envs))
+        ep_return, ep_length = np.zeros(n_envs), np.zeros(n_envs, dtype=int)
+        returns, lengths, successes = [], [], []
+        sums: dict[str, float] = defaultdict(float)
+        counts: dict[str, int] = defaultdict(int)
+        t_collect = t_update = 0.0
+        for _ in range(a.updates_per_epoch):
+            t0 = time.perf_counter()
+            obs = torch.as_tensor(obs_np, dtype=torch.float32)
+            self.agent.update_normalizers(obs)
+            actions, log_probs = self.agent.act(obs, self.generator)
+            next_np, reward, terminated, truncated, info = self.envs.step(self.env_actions(actions))
+            done = np.logical_or(terminated, truncated)
+            final_np = next_np.copy()
+            for i in np.flatnonzero(done):
+                final_np[i] = info["final_obs"][i]
+            self.buffer.add(ReplayBatch(obs=obs, actions=actions, rewards=torch.as_tensor(reward, dtype=torch.float32),
+                                        next_obs=torch.as_tensor(final_np, dtype=torch.float32),
+                                        dones=torch.as_tensor(terminated), log_probs=log_probs))
+            self.env_steps += n_envs
+            ep_return += reward
+            ep_length += 1
+            for i in np.flatnonzero(done):
+                returns.append(ep_return[i])
+                lengths.append(ep_length[i])
+                final = info.get("final_info", {})
+                if "is_success" in final and final.get("_is_success", np.ones(n_envs, bool))[i]:
+                    successes.append(bool(final["is_success"][i]))
+            ep_return[done], ep_length[done] = 0.0, 0
+            obs_np = next_np
+            t1 = time.perf_counter()
+            if len(self.buffer) >= max(a.learning_starts, 1):
+                for key, value in self.agent.update(self.buffer.sample(a.batch_size, self.generator)).items():
+                    sums[key] += value
+                    counts[key] += 1
+            t_collect += t1 - t0
+            t_update += time.perf_counter() - t1
+        self.agent.end_epoch()
+        self.iteration += 1
+        metrics = {key: sums[key] / counts[key] for key in sums}
+        metrics["charts/episodes"] = float(len(returns))
+        if returns:
+            metrics["charts/episodic_return"] = float(np.mean(returns))
+            metrics["charts/episodic_length"] = float(np.mean(lengths))
+        if successes:
+            metrics["charts/success_rate"] = float(np.mean(successes))
+        metrics["buffer/size"] = float(len(self.buffer))
+        t = cfg.trainer
+        if (t.eval_every and self.iteration % t.eval_every == 0) or self.iteration == t.iterations:
+            metrics.update(self.evaluate())
+        metrics["time/collect_steps_per_s"] = a.updates_per_epoch * n_envs / max(t_collect, 1e-9)
+        metrics["time/updates_per_s"] = a.updates_per_epoch / max(t_update, 1e-9)
+        return metrics
+
+    def evaluate(self) -> dict[str, float]:
+        """``evaluate_policy`` with the squashed mean action (same reset seeds every call)."""
+        actor = _SquashedMode(self.policy, self.low, self.high, self.cfg.algorithm.squash)
+        return evaluate_policy(actor, self.eval_envs, self.cfg.seed)
+
+    def train(self) -> dict[str, float]:
+        """Run until ``trainer.iterations`` epochs; returns the last epoch's metrics."""
+        metrics: dict[str, float] = {}
+        for cb in self.callbacks:
+            cb.on_train_start(self)
+        try:
+            while self.iteration < self.cfg.trainer.iterations:
+                metrics = self.train_iteration()
+                stop = False
+                for cb in self.callbacks:
+                    stop |= cb.on_iteration_end(self, metrics) is False
+                if stop:
+                    break
+        finally:
+            for cb in self.callbacks:
+                cb.on_train_end(self)
+        return metrics
+
+    # Same "best" rule as the on-policy trainer (success rate, then return).
+    is_best = Trainer.is_best
+
+    # ---------------------------------------------------------------- checkpoints
+    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        tensors = {**module_tensors("agent", self.agent), "rng/generator": self.generator.get_state(),
+                   "rng/torch": torch.get_rng_state()}
+        if self.cfg.trainer.save_buffer:
+            tensors.update(self.buffer.state_tensors("buffer"))
+        groups = {}
+        for name in ("policy", "critic"):
+            opt_tensors, groups[name] = optimizer_tensors(f"optim/{name}", getattr(self.agent, f"{name}_optimizer"))
+            tensors.update(opt_tensors)
+        meta = {"config": to_dict(self.cfg), "algorithm": "vlearn", "iteration": self.iteration,
+                "env_steps": self.env_steps, "best": self.best, "optimizer_param_groups": groups}
+        return tensors, meta
+
+    def save(self, path: str | Path) -> Path:
+        """Write the full training state to ``path`` (atomic)."""
+        return save_checkpoint(path, *self.state_tensors())
+
+    def load_state(self, path: str | Path) -> None:
+        """Restore the full training state from checkpoint ``path`` (written by ``save``)."""
+        path = Path(path)
+        tensors, meta = load_checkpoint(path)
+        if meta.get("algorithm") != "vlearn":
+            raise CheckpointError(f"checkpoint {path}: not a Vlearn training checkpoint")
+        load_module("agent", self.agent, tensors, path)
+        for name in ("policy", "critic"):
+            try:
+                load_optimizer(f"optim/{name}", getattr(self.agent, f"{name}_optimizer"), tensors,
+                               meta["optimizer_param_groups"][name])
+            except (KeyError, ValueError, RuntimeError) as err:
+                raise CheckpointError(f"checkpoint {path}: optimizer '{name}' does not match ({err})") from None
+        if "buffer/obs" in tensors:
+            try:
+                self.buffer.load_state_tensors(tensors, "buffer")
+            except (KeyError, ValueError) as err:
+                raise CheckpointError(f"checkpoint {path}: replay buffer does not fit ({err})") from None
+        self.generator.set_state(tensors["rng/generator"])
+        torch.set_rng_state(tensors["rng/torch"])
+        self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])
+        self.best = meta.get("best")
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, config_edit: Optional[Callable[[dict], dict]] = None,
+                        **kwargs) -> "VlearnTrainer":
+        """A trainer resumed from ``path``, using the checkpoint's config (optionally edited)."""
+        _, meta = load_checkpoint(path)
+        data = meta.get("config")
+        if not isinstance(data, dict):
+            raise CheckpointError(f"checkpoint {path}: no config in metadata")
+        if config_edit is not None:
+            data = config_edit(data)
+        trainer = cls(from_dict(VlearnExperimentConfig, data), **kwargs)
+        trainer.load_state(path)
+        return trainer
+
+    def close(self) -> None:
+        self.envs.close()
+        self.eval_envs.close()
