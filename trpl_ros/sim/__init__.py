@@ -1,1 +1,20 @@
+"""MuJoCo Panda simulation: robot model, tasks, Gymnasium environments, in-process rollouts.
 
+Importing this package registers the step-based Gymnasium environments (``ENV_IDS``); the
+environment module itself (and MuJoCo) is only imported when one is made.
+"""
+
+import gymnasium as _gym
+
+ENV_IDS = {
+    "trpl_ros/PandaReachDense-v0": "reach_dense",
+    "trpl_ros/PandaReachSparse-v0": "reach_sparse",
+    "trpl_ros/PandaBoxPushingDense-v0": "box_pushing_dense",
+    "trpl_ros/PandaBoxPushingTemporalSparse-v0": "box_pushing_temporal_sparse",
+    "trpl_ros/PandaBoxPushingGoalSwitch-v0": "box_pushing_goal_switch",
+}
+"""Gymnasium id -> task name (``trpl_ros.sim.tasks.make_task``)."""
+
+for _env_id, _task in ENV_IDS.items():
+    if _env_id not in _gym.registry:
+        _gym.register(id=_env_id, entry_point="trpl_ros.sim.gym_envs:PandaTorqueEnv", kwargs={"task": _task})
