@@ -217,6 +217,39 @@ class ReplayBatch:
         return self.obs.shape[0]
 
 
+def episode_transitions(obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
+                        log_probs: torch.Tensor, terminated: bool) -> ReplayBatch:
+    """The T transitions of one recorded episode (e.g. one ``/learner/episodes`` message).
+
+    Parameters
+    ----------
+    obs : Tensor, shape [T + 1, obs_dim]
+        Observations s_0 .. s_T (s_T: the final observation).
+    actions : Tensor, shape [T, act_dim]
+        Pre-squash actions u_t of the acting policy.
+    rewards : Tensor, shape [T]
+    log_probs : Tensor, shape [T]
+        log pi_b(u_t | s_t) of the policy version that acted (off-policy data from any stack).
+    terminated : bool
+        True if s_T is terminal (no bootstrap); False for a time-limit end.
+
+    Returns
+    -------
+    ReplayBatch of T transitions; only the last can be done.
+    """
+    if obs.ndim != 2 or obs.shape[0] < 2:
+        raise ValueError(f"obs: expected shape [T + 1, obs_dim] with T >= 1, got {tuple(obs.shape)}")
+    steps = obs.shape[0] - 1
+    if actions.ndim != 2 or actions.shape[0] != steps:
+        raise ValueError(f"actions: expected shape [{steps}, act_dim] (one per step), got {tuple(actions.shape)}")
+    _check_vector("rewards", rewards, steps)
+    _check_vector("log_probs", log_probs, steps)
+    dones = torch.zeros(steps, dtype=torch.bool)
+    dones[-1] = bool(terminated)
+    return ReplayBatch(obs=obs[:-1], actions=actions, rewards=rewards, next_obs=obs[1:], dones=dones,
+                       log_probs=log_probs)
+
+
 class ReplayBuffer:
     """A ring buffer of transitions with uniform sampling (with replacement).
 
