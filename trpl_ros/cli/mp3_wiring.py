@@ -1,0 +1,148 @@
+"""Wires MP3 training to the simulation: the rollout pool, an executed-episode recorder, and
+the ``train`` CLI's MP3 branch.
+
+``record_episodes`` runs the contract's control loop step by step (``PandaSim.step``) and keeps
+what the batched pool does not return: executed and desired joint trajectories and torques,
+for jerk, plots and the C1 check of replanned segments. Episode i resets with
+``np.random.default_rng([seed, i])`` exactly as ``RolloutPool.run`` does, so both see the same
+contexts and, for the same weights, the same episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import numpy as np
+
+from trpl_ros.control import PDGravityController
+from trpl_ros.learning.mp3_config import MP3ExperimentConfig
+from trpl_ros.learning.mp3_trainer import MP3Trainer
+from trpl_ros.sim import robot
+from trpl_ros.sim.planning import plan_segment, segment_length
+from trpl_ros.sim.rollout import RolloutConfig, RolloutPool
+from trpl_ros.sim.simulator import PandaSim
+from trpl_ros.sim.tasks import make_task
+
+
+def rollout_config(cfg: MP3ExperimentConfig) -> RolloutConfig:
+    """The ``RolloutConfig`` an MP3 experiment's ``task`` section describes."""
+    t = cfg.task
+    return RolloutConfig(task=t.name, task_overrides=dict(t.overrides), replan_every=t.replan_every,
+                         condition_on_desired=t.condition_on_desired, observation=t.observation,
+                         invalid_trajectory=t.invalid_trajectory)
+
+
+def make_rollouts(cfg: MP3ExperimentConfig) -> RolloutPool:
+    """The in-process / worker-pool episode source of ``MP3Trainer``."""
+    return RolloutPool(rollout_config(cfg), num_workers=cfg.task.num_workers)
+
+
+@dataclasses.dataclass(frozen=True)
+class ExecutedEpisodes:
+    """Step-by-step record of MP episodes (E episodes, T control steps).
+
+    Attributes
+    ----------
+    times_s : array, shape [T + 1]
+        t_k = k * control_dt_s.
+    q, qd : array, shape [E, T + 1, 7]
+        Measured joint positions (rad) / velocities (rad/s) at t_k (row k; held after an early end).
+    q_des, qd_des : array, shape [E, T, 7]
+        Desired state the controller tracked at step k.
+    tau_policy : array, shape [E, T, 7]
+        Torque minus gravity compensation (N m) of step k.
+    returns : array, shape [E]
+    success : array of bool, shape [E]
+    segments : list of list of Segment
+        Per episode, the planned segments in order (knots of each replanning step).
+    """
+
+    times_s: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    q_des: np.ndarray
+    qd_des: np.ndarray
+    tau_policy: np.ndarray
+    returns: np.ndarray
+    success: np.ndarray
+    segments: list
+
+
+def record_episodes(config: RolloutConfig, policy: Callable, mp, num_episodes: int, seed: int) -> ExecutedEpisodes:
+    """Run ``num_episodes`` MP episodes one control step at a time and record them.
+
+    ``policy(obs [A, obs_dim]) -> weights [A, num_params]`` is called once per replanning
+    instant with all running episodes, as ``RolloutPool.run`` calls it.
+    """
+    task = make_task(config.task, **config.task_overrides)
+    models = robot.load_models(task.scene)
+    sims = [PandaSim(task, models=models) for _ in range(num_episodes)]
+    kp, kd = config.gains(task.control_dt_s)
+    controller = PDGravityController(sims[0].pin_model, kp, kd)
+    use_context = config.observation == "context" or (config.observation == "auto" and config.replan_every is None)
+    T, n = task.horizon, num_episodes
+    q, qd = np.zeros((n, T + 1, 7)), np.zeros((n, T + 1, 7))
+    q_des, qd_des, tau = np.zeros((n, T, 7)), np.zeros((n, T, 7)), np.zeros((n, T, 7))
+    returns, success = np.zeros(n), np.zeros(n, bool)
+    obs = []
+    for i, sim in enumerate(sims):
+        full = sim.reset(None, np.random.default_rng([int(seed), i]))
+        obs.append(sim.context_observation() if use_context else full)
+        q[i, 0], qd[i, 0] = sim.state()
+    obs = np.array(obs)
+    last_des = (q[:, 0].copy(), qd[:, 0].copy())
+    segments: list[list] = [[] for _ in range(n)]
+    running = np.ones(n, bool)
+    k = 0
+    while k < T and running.any():
+        active = np.flatnonzero(running)
+        weights = np.asarray(policy(obs[active]), dtype=float)
+        steps = segment_length(k, config.replan_every, T)
+        q_b, qd_b = last_des if config.condition_on_desired else (q[:, k], qd[:, k])
+        segment = plan_segment(mp, weights, k, q_b[active], qd_b[active], task, steps, config.mp_dt_s)
+        for row, i in enumerate(active):
+            sim = sims[i]
+            segments[i].append(dataclasses.replace(segment, positions=segment.positions[row],
+                                                   velocities=segment.velocities[row]))
+            sampler = segment.sampler(row)
+            for j in range(k, k + steps):
+                qm, qdm = sim.state()
+                q_des[i, j], qd_des[i, j] = sampler.sample(task.step_time_s(j))
+                out = sim.step(controller.torque(qm, qdm, q_des[i, j], qd_des[i, j]))
+                returns[i] += out.reward
+                tau[i, j] = out.info["tau_policy"]
+                q[i, j + 1], qd[i, j + 1] = sim.state()
+                if out.terminated or out.truncated:
+                    running[i] = False
+                    success[i] = bool(out.info.get("success", False))
+                    q[i, j + 2:], qd[i, j + 2:] = q[i, j + 1], qd[i, j + 1]
+                    break
+            if not use_context:
+                obs[i] = sim.observation()
+        last_des[0][active] = segment.positions[:, -1]
+        last_des[1][active] = segment.velocities[:, -1]
+        k += steps
+    return ExecutedEpisodes(np.arange(T + 1) * task.control_dt_s, q, qd, q_des, qd_des, tau, returns, success,
+                            segments)
+
+
+def make_recorder(cfg: MP3ExperimentConfig) -> Callable:
+    """``recorder(policy, mp, num_episodes, seed) -> executed q [E, T + 1, 7]`` for ``MP3Trainer``."""
+    config = rollout_config(cfg)
+    return lambda policy, mp, num_episodes, seed: record_episodes(config, policy, mp, num_episodes, seed).q
+
+
+def build_trainer(cfg: MP3ExperimentConfig, **kwargs) -> MP3Trainer:
+    """An ``MP3Trainer`` on the simulated task, with the jerk recorder."""
+    return MP3Trainer(cfg, make_rollouts, recorder=make_recorder(cfg), **kwargs)
+
+
+def resume_trainer(path, config_edit=None, **kwargs) -> MP3Trainer:
+    """An ``MP3Trainer`` resumed from checkpoint ``path``."""
+    from trpl_ros.learning.checkpoint import load_checkpoint
+    from trpl_ros.learning.config import from_dict
+
+    data = load_checkpoint(path)[1]["config"]
+    recorder = make_recorder(from_dict(MP3ExperimentConfig, config_edit(dict(data)) if config_edit else data))
+    return MP3Trainer.from_checkpoint(path, make_rollouts, config_edit=config_edit, recorder=recorder, **kwargs)

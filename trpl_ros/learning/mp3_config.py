@@ -1,0 +1,135 @@
+"""Typed configuration of MP3 / MP3-BB experiments (thesis chapter 4, table B.2).
+
+An MP3 experiment file has ``method: mp3`` at the top level; everything else reuses the
+learning core's sections (``policy``, ``value``, ``algorithm``, ``trainer``) plus two of its own:
+``task`` (what the rollouts run, including the replanning interval k) and ``mp`` (the movement
+primitive the policy's weights parameterize). ``task.replan_every: null`` is MP3-BB (k = T).
+
+``trainer.samples_per_iteration`` counts *segment samples* (s_t, w_t, R_t^k), as the thesis'
+"number samples" does: an iteration runs samples / ceil(T / k) episodes (MP3-BB: one sample per
+episode).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import yaml
+
+from trpl_ros.learning.config import (AlgorithmConfig, ConfigError, PolicyConfig, TrainerConfig,
+                                      apply_overrides, from_dict)
+
+METHOD = "mp3"
+"""Value of the top-level ``method`` key that marks an MP3 experiment."""
+MP_TYPES = ("prodmp", "promp")
+
+
+@dataclass
+class MP3TaskConfig:
+    name: str = "reach_dense"
+    """Task of ``trpl_ros.sim.tasks.make_task``."""
+    overrides: dict = field(default_factory=dict)
+    """Keyword overrides of the task (``horizon``, ``control_dt_s``, ...)."""
+    replan_every: Optional[int] = None
+    """Planning horizon k in control steps; null = the whole episode (MP3-BB)."""
+    condition_on_desired: bool = True
+    """Condition each ProDMP segment on the last desired state (thesis) instead of the measured one."""
+    observation: str = "auto"
+    """Policy input: auto (context for MP3-BB, full state when replanning) | context | full."""
+    append_phase: bool = True
+    """When replanning, append t_k / T to the observation (the thesis adds the time)."""
+    invalid_trajectory: str = "execute"
+    """execute | penalize desired trajectories that leave the joint limits (thesis B.2.5 penalty)."""
+    num_workers: int = 0
+    """Rollout worker processes; 0 simulates in the training process (same numbers either way)."""
+
+
+@dataclass
+class MPConfig:
+    type: str = "prodmp"
+    """prodmp (replanning, C1 segments) | promp (black-box)."""
+    num_basis: int = 4
+    """Learnable basis functions per joint (ProDMP adds one goal parameter per joint)."""
+    num_basis_zero_start: int = 0
+    """ProMP only: extra start Gaussians with weights fixed to 0 (table B.2: 1 for MP3-BB)."""
+    weights_scale: float = 1.0
+    """rad per unit policy output of a basis weight (sets the initial exploration scale)."""
+    goal_scale: float = 1.0
+    """ProDMP only: rad per unit policy output of the goal."""
+    relative: bool = True
+    """Goal (ProDMP) / whole trajectory (ProMP) relative to the position the segment starts from,
+    so a zero policy output holds the arm still."""
+    alpha: float = 10.0
+    """ProDMP spring constant (beta = alpha / 4)."""
+    alpha_phase: float = 3.0
+    """ProDMP phase decay rate."""
+    basis_bandwidth_factor: float = 3.0
+    """Gaussian width factor h = factor / spacing^2."""
+    auto_scale_basis: bool = True
+    """ProDMP only: normalize each basis column to unit maximum over [0, tau]."""
+
+
+@dataclass
+class MP3ValueConfig:
+    use_critic: bool = True
+    """Learn V(s) on segment returns (GAE over segments); False uses the batch-mean baseline."""
+    hidden: list = field(default_factory=lambda: [32, 32])
+    """Hidden layer widths of the value network (table B.2: [32, 32])."""
+    activation: str = "tanh"
+    """Hidden activation of the value network."""
+
+
+@dataclass
+class MP3ExperimentConfig:
+    method: str = METHOD
+    """Must be ``mp3``: selects the MP3 trainer in the ``train`` CLI."""
+    name: str = "mp3"
+    """Experiment name (logged)."""
+    seed: int = 0
+    """Seed of network init, weight sampling, minibatch order and episode contexts."""
+    task: MP3TaskConfig = field(default_factory=MP3TaskConfig)
+    mp: MPConfig = field(default_factory=MPConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    value: MP3ValueConfig = field(default_factory=MP3ValueConfig)
+    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+    def __post_init__(self):
+        if self.method != METHOD:
+            raise ConfigError(f"method: expected {METHOD!r} for an MP3 experiment, got {self.method!r}")
+        if self.mp.type not in MP_TYPES:
+            raise ConfigError(f"mp.type: expected one of {MP_TYPES}, got {self.mp.type!r}")
+        k = self.task.replan_every
+        if k is not None and k < 1:
+            raise ConfigError(f"task.replan_every: expected an integer >= 1 or null (MP3-BB), got {k}")
+
+    @property
+    def black_box(self) -> bool:
+        """True for MP3-BB (one decision per episode)."""
+        return self.task.replan_every is None
+
+
+def is_mp3_data(data: dict) -> bool:
+    """Whether a parsed experiment mapping is an MP3 experiment (``method: mp3``)."""
+    return isinstance(data, dict) and data.get("method") == METHOD
+
+
+def read_experiment_yaml(path: str | Path) -> dict:
+    """The raw mapping of an experiment YAML file; ``ConfigError`` if missing or invalid."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config: no such file {path}")
+    try:
+        return yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise ConfigError(f"config {path}: not valid YAML ({str(err).splitlines()[0]})") from None
+
+
+def load_mp3_config(path: str | Path | None = None, overrides: list[str] | None = None) -> MP3ExperimentConfig:
+    """An ``MP3ExperimentConfig`` from YAML ``path`` (or the defaults) plus ``key=value`` overrides."""
+    data = {} if path is None else read_experiment_yaml(path)
+    apply_overrides(data, overrides or [])
+    data.setdefault("method", METHOD)
+    return from_dict(MP3ExperimentConfig, data)

@@ -1,0 +1,261 @@
+"""The MP3 / MP3-BB training loop: MP episodes -> segment samples -> the learning core's update.
+
+It mirrors ``trainer.Trainer`` (same callbacks, checkpoint layout, metric names), but collects
+with an *episode source* instead of a Gymnasium vector env: any object with
+
+- ``task``: ``horizon``, ``control_dt_s``, ``duration_s``, ``obs_dim``, ``context_obs_dim``;
+- ``run(policy, mp, num_episodes, seed) -> batch`` with ``batch.segments`` (``episodes``,
+  ``returns``, ``done`` per replanning slot) and per-episode ``returns``, ``success``,
+  ``energy``, ``final_position_error_m``, ``final_rotation_error_rad``, ``lengths``;
+
+which is ``trpl_ros.sim.rollout.RolloutPool``. ``learning`` does not import ``sim``: the caller
+passes ``make_rollouts(cfg)`` (``trpl_ros.cli.mp3_wiring.make_rollouts`` in the CLI); the
+learner node can pass episodes arriving over ROS the same way.
+
+Reproducibility: iteration i runs its episodes with the rollout seed derived from (seed, i);
+weights and minibatches come from one torch generator that is checkpointed, so resuming at
+iteration i reproduces the uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+import numpy as np
+import torch
+
+from trpl_ros.learning.algorithms import make_optimizers, policy_update
+from trpl_ros.learning.algorithms.mp3 import SegmentSampler, mp3_batch
+from trpl_ros.learning.checkpoint import (CheckpointError, load_checkpoint, load_module, load_optimizer,
+                                          module_tensors, optimizer_tensors, save_checkpoint)
+from trpl_ros.learning.config import ConfigError, from_dict, to_dict
+from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
+from trpl_ros.learning.mp3_config import MP3ExperimentConfig
+from trpl_ros.learning.mp3_metrics import episode_metrics, jerk_rms
+from trpl_ros.learning.mp3_skill import WeightSpaceMP, skill_bytes, skill_meta
+from trpl_ros.learning.policy import ValueNetwork
+from trpl_ros.learning.trainer import CheckpointCallback, build_policy, derived_seeds
+
+_COLLECT, _EVAL = 0, 1
+
+
+def segments_per_episode(horizon: int, replan_every: Optional[int]) -> int:
+    """ceil(T / k) planning segments per episode (1 for MP3-BB)."""
+    return 1 if replan_every is None else -(-int(horizon) // int(replan_every))
+
+
+class MP3Trainer:
+    """Owns the MP, networks, optimizers, RNG and the episode source of one MP3 run.
+
+    Parameters
+    ----------
+    cfg : MP3ExperimentConfig
+    make_rollouts : callable
+        ``make_rollouts(cfg) -> episode source`` (see the module docstring).
+    callbacks : sequence of callbacks, optional
+        Run after the built-in CSV / TensorBoard / checkpoint / progress callbacks.
+    default_callbacks : bool
+        If False only ``callbacks`` run.
+    recorder : callable, optional
+        ``recorder(policy_fn, mp, num_episodes, seed) -> executed q [E, T + 1, 7] (rad)``;
+        given, evaluations also report ``eval/jerk_rms`` (rad/s^3) of the executed trajectories.
+    """
+
+    def __init__(self, cfg: MP3ExperimentConfig, make_rollouts: Callable[[MP3ExperimentConfig], Any],
+                 callbacks: Sequence[Any] = (), default_callbacks: bool = True,
+                 recorder: Optional[Callable] = None):
+        self.cfg = cfg
+        t, a = cfg.trainer, cfg.algorithm
+        if a.surrogate not in ("ppo", "trpl"):
+            raise ConfigError(f"algorithm.surrogate: expected 'ppo' or 'trpl', got {a.surrogate!r}")
+        torch.set_num_threads(t.torch_threads)
+        torch.manual_seed(cfg.seed)
+        self.rollouts = make_rollouts(cfg)
+        task = self.rollouts.task
+        self.horizon, self.control_dt_s = int(task.horizon), float(task.control_dt_s)
+        k = cfg.task.replan_every
+        if k is not None and k > self.horizon:
+            raise ConfigError(f"task.replan_every: expected <= the horizon {self.horizon} (or null), got {k}")
+        self.segments = segments_per_episode(self.horizon, k)
+        if t.samples_per_iteration % self.segments:
+            raise ConfigError(f"trainer.samples_per_iteration: expected a multiple of the {self.segments} "
+                              f"segments per episode, got {t.samples_per_iteration}")
+        self.episodes_per_iteration = t.samples_per_iteration // self.segments
+        self.use_context = cfg.task.observation == "context" or (cfg.task.observation == "auto" and k is None)
+        self.append_phase = bool(cfg.task.append_phase and k is not None)
+        obs_dim = (task.context_obs_dim if self.use_context else task.obs_dim) + int(self.append_phase)
+        self.mp = WeightSpaceMP(cfg.mp, task.duration_s, self.control_dt_s)
+        self.policy = build_policy(cfg, obs_dim, self.mp.num_params)
+        self.value = (ValueNetwork(obs_dim, cfg.value.hidden, cfg.value.activation, cfg.policy.normalize_obs,
+                                   cfg.policy.obs_clip) if cfg.value.use_critic else None)
+        self.optimizers = make_optimizers(self.policy, self.value, a)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.recorder = recorder
+        self.iteration, self.env_steps = 0, 0
+        self.best: Optional[list[float]] = None
+        self.out_dir = Path(t.out_dir)
+        self.callbacks: list[Any] = []
+        if default_callbacks:
+            self.callbacks.append(CsvLogger(self.out_dir / "progress.csv"))
+            if t.tensorboard:
+                self.callbacks.append(TensorBoardLogger(self.out_dir / "tb"))
+            self.callbacks += [CheckpointCallback(), ProgressBar(t.progress_bar)]
+        self.callbacks += list(callbacks)
+
+    # ---------------------------------------------------------------- sampling
+    def sampler(self, deterministic: bool = False) -> SegmentSampler:
+        """A fresh ``SegmentSampler`` of the current policy (mean weights if ``deterministic``)."""
+        return SegmentSampler(self.policy, self.horizon, self.cfg.task.replan_every, self.append_phase,
+                              None if deterministic else self.generator, deterministic,
+                              update_normalizer=not deterministic)
+
+    def collect(self):
+        """Run one iteration's episodes; returns the ``OnPolicyBatch`` and episode statistics."""
+        sampler = self.sampler()
+        seed = derived_seeds(self.cfg.seed, _COLLECT, self.iteration, n=1)[0]
+        rollout = self.rollouts.run(sampler, self.mp, self.episodes_per_iteration, seed)
+        if self.value is not None:
+            for rec in sampler.records:
+                self.value.obs_normalizer.update(rec["obs"])
+        a = self.cfg.algorithm
+        batch = mp3_batch(sampler, rollout.segments, self.episodes_per_iteration, self.value, a.gamma, a.gae_lambda)
+        self.env_steps += int(np.sum(rollout.lengths))
+        stats = {"charts/episodes": float(self.episodes_per_iteration), "charts/samples": float(len(batch)),
+                 **{k.replace("return_mean", "episodic_return"): v
+                    for k, v in episode_metrics(rollout, "charts").items()}}
+        return batch, stats
+
+    # ---------------------------------------------------------------- evaluation
+    def evaluate(self, episodes: Optional[int] = None) -> dict[str, float]:
+        """Mean-weight episodes on fixed contexts (the same every call): return, success,
+        energy, final errors, and ``eval/jerk_rms`` with a recorder."""
+        n = episodes or self.cfg.trainer.eval_episodes
+        seed = derived_seeds(self.cfg.seed, _EVAL, n=1)[0]
+        rollout = self.rollouts.run(self.sampler(deterministic=True), self.mp, n, seed)
+        metrics = episode_metrics(rollout, "eval")
+        if self.recorder is not None:
+            q = self.recorder(self.sampler(deterministic=True), self.mp, n, seed)
+            metrics["eval/jerk_rms"] = float(np.mean(jerk_rms(q, self.control_dt_s)))
+        return metrics
+
+    # ---------------------------------------------------------------- loop
+    def train_iteration(self) -> dict[str, float]:
+        """One collect + update (+ evaluation when due); advances ``iteration``."""
+        t0 = time.perf_counter()
+        batch, metrics = self.collect()
+        t1 = time.perf_counter()
+        metrics.update(policy_update(self.policy, self.value, self.optimizers, batch, self.cfg.algorithm,
+                                     self.generator))
+        t2 = time.perf_counter()
+        self.iteration += 1
+        t = self.cfg.trainer
+        if (t.eval_every and self.iteration % t.eval_every == 0) or self.iteration == t.iterations:
+            metrics.update(self.evaluate())
+        metrics["time/collect_s"] = t1 - t0
+        metrics["time/update_s"] = t2 - t1
+        return metrics
+
+    def train(self) -> dict[str, float]:
+        """Run until ``trainer.iterations``; returns the last iteration's metrics."""
+        metrics: dict[str, float] = {}
+        for cb in self.callbacks:
+            cb.on_train_start(self)
+        try:
+            while self.iteration < self.cfg.trainer.iterations:
+                metrics = self.train_iteration()
+                stop = False
+                for cb in self.callbacks:
+                    stop |= cb.on_iteration_end(self, metrics) is False
+                if stop:
+                    break
+        finally:
+            for cb in self.callbacks:
+                cb.on_train_end(self)
+        return metrics
+
+    # ---------------------------------------------------------------- checkpoints
+    def is_best(self, metrics: dict[str, float]) -> bool:
+        """Record and report whether this evaluation beats the best (success, then return)."""
+        if "eval/return_mean" not in metrics:
+            return False
+        key = [metrics.get("eval/success_rate", -math.inf), metrics["eval/return_mean"]]
+        if self.best is None or key > self.best:
+            self.best = key
+            return True
+        return False
+
+    def skill_meta(self) -> dict:
+        """The self-description the planner node rebuilds the skill from (``mp3_skill``)."""
+        c = self.cfg
+        return skill_meta(c.task.name, c.task.overrides, self.horizon, self.control_dt_s, c.task.replan_every,
+                          c.task.condition_on_desired, self.use_context, self.append_phase, c.mp, self.policy,
+                          c.policy)
+
+    def policy_payload(self) -> bytes:
+        """The ``/learner/policy`` bytes of the current policy (``mp3_skill.load_skill`` reads them)."""
+        return skill_bytes(self.policy, {"config": to_dict(self.cfg), "iteration": self.iteration,
+                                         "skill": self.skill_meta()})
+
+    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        tensors = {**module_tensors("policy", self.policy),
+                   "rng/generator": self.generator.get_state(), "rng/torch": torch.get_rng_state()}
+        groups = {}
+        nets = [("policy", self.optimizers.policy)]
+        if self.value is not None:
+            tensors.update(module_tensors("value", self.value))
+            nets.append(("value", self.optimizers.value))
+        for name, optimizer in nets:
+            opt_tensors, groups[name] = optimizer_tensors(f"optim/{name}", optimizer)
+            tensors.update(opt_tensors)
+        meta = {"config": to_dict(self.cfg), "iteration": self.iteration, "env_steps": self.env_steps,
+                "best": self.best, "optimizer_param_groups": groups, "skill": self.skill_meta()}
+        return tensors, meta
+
+    def save(self, path: str | Path) -> Path:
+        """Write the full training state and the skill description to ``path`` (atomic)."""
+        return save_checkpoint(path, *self.state_tensors())
+
+    def load_state(self, path: str | Path) -> None:
+        """Restore the full training state from checkpoint ``path`` (written by ``save``)."""
+        path = Path(path)
+        tensors, meta = load_checkpoint(path)
+        for key in ("iteration", "env_steps", "optimizer_param_groups"):
+            if key not in meta:
+                raise CheckpointError(f"checkpoint {path}: not a training checkpoint (no '{key}')")
+        load_module("policy", self.policy, tensors, path)
+        nets = [("policy", self.optimizers.policy)]
+        if self.value is not None:
+            load_module("value", self.value, tensors, path)
+            nets.append(("value", self.optimizers.value))
+        for name, optimizer in nets:
+            try:
+                load_optimizer(f"optim/{name}", optimizer, tensors, meta["optimizer_param_groups"][name])
+            except (KeyError, ValueError, RuntimeError) as err:
+                raise CheckpointError(f"checkpoint {path}: optimizer '{name}' does not match ({err})") from None
+        self.generator.set_state(tensors["rng/generator"])
+        torch.set_rng_state(tensors["rng/torch"])
+        self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])
+        self.best = meta.get("best")
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, make_rollouts: Callable, config_edit: Optional[Callable] = None,
+                        **kwargs) -> "MP3Trainer":
+        """A trainer resumed from ``path`` with the checkpoint's config (optionally edited)."""
+        _, meta = load_checkpoint(path)
+        data = meta.get("config")
+        if not isinstance(data, dict):
+            raise CheckpointError(f"checkpoint {path}: no config in metadata")
+        if config_edit is not None:
+            data = config_edit(data)
+        trainer = cls(from_dict(MP3ExperimentConfig, data), make_rollouts, **kwargs)
+        trainer.load_state(path)
+        return trainer
+
+    def close(self) -> None:
+        close = getattr(self.rollouts, "close", None)
+        if close is not None:
+            close()
+
