@@ -21,6 +21,9 @@ def tree(folder):
 # Console scripts: every ROS node and command-line tool; `ros2 run trpl_ros <name>` finds them
 # under <prefix>/lib/trpl_ros (setup.cfg).
 CONSOLE_SCRIPTS = [
+    "train = trpl_ros.cli.train:main",
+    "evaluate = trpl_ros.cli.evaluate:main",
+    "report = trpl_ros.cli.report:main",
 ]
 
 setup(

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One idempotent setup path: creates .venv when absent or when the requirements changed, installs
 # the pinned requirements and trpl_ros in editable mode. Fast (a hash check) when nothing changed.
+# `setup.sh --check` only reports whether the venv is up to date (exit 1 if not).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${TRPL_VENV:-.venv}
@@ -15,12 +16,18 @@ if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ] && [ -x "$VENV/bin/python"
 fi
 
 start=$(date +%s)
-if [ -d "$VENV" ]; then
-  echo "setup: requirements changed; rebuilding $VENV"
-  rm -rf "$VENV"
+if [ "${1:-}" = "--check" ]; then
+  echo "setup: $VENV is out of date (run: make setup)"
+  exit 1
 fi
-echo "setup: creating $VENV with $($PY --version)"
-"$PY" -m venv "$VENV"
+# An existing venv is updated in place rather than rebuilt, so processes using it keep working.
+if ! "$VENV/bin/python" -c "import sys; sys.exit(sys.version_info[:2] != (3, 11))" 2>/dev/null; then
+  rm -rf "$VENV"
+  echo "setup: creating $VENV with $($PY --version)"
+  "$PY" -m venv "$VENV"
+else
+  echo "setup: requirements or package metadata changed; updating $VENV"
+fi
 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check \
   -r requirements-dev.txt -c requirements.lock 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2)
 # The CPU torch build must be the one installed: a CUDA build means the pin was bypassed.
