@@ -25,7 +25,8 @@ bracket ``[v_lo, 0]`` with ``F(v_lo) <= 0 < F(0)`` catches every step that would
 (bisection instead). ``v_lo`` is feasible by construction: ``psi(t) <= (t - 1)^2 / (2 min(t, 1)^2)``
 and ``min(t, 1) >= 1/2`` for ``s <= 1/2`` give ``KL(s) <= s^2 sum_i a_i^2``, so
 ``s_lo = min(1/2, sqrt(eps / sum_i a_i^2))`` satisfies the bound. Stopping: ``|F| <= 1e-12``
-(``|KL / eps - 1| <= 1e-12``) or a Newton step below 1e-15 in v; a state that does not stop in
+(``|KL / eps - 1| <= 1e-12``), or a bracket shrunk to 8 ulps of v (F at its rounding floor; the
+feasible end is taken); a state that does not stop in
 ``MAX_ITERATIONS`` takes the feasible bracket end ``s_lo`` and is counted as unconverged.
 
 Gradient. ``s*`` is differentiated implicitly through ``KL(s*, rho) = eps``. With
@@ -55,7 +56,8 @@ from trpl_ros.learning.projections.linalg import kl_kernel, symmetrize
 
 MAX_ITERATIONS = 100
 _F_TOL = 1e-12
-_STEP_TOL = 1e-15
+_BRACKET_ULPS = 8.0
+_ILL_CONDITIONED = 1e8
 
 
 @dataclass(frozen=True)
@@ -114,7 +116,11 @@ def solve_interpolation(ratio: torch.Tensor, bound: torch.Tensor, kl_full: torch
         step = f * kl / slope.clamp_min(tiny)
         newton = v - step
         candidate = torch.where((newton > lo) & (newton < hi), newton, 0.5 * (lo + hi))
-        done = done | (f.abs() <= _F_TOL) | (step.abs() <= _STEP_TOL)
+        # Stop on the residual, or when the bracket has shrunk to a few ulps of v: then F is at
+        # its rounding floor (about 1e-11 for eps ~ 1e-10) and the feasible end lo is the answer.
+        collapsed = (hi - lo) <= _BRACKET_ULPS * torch.finfo(v.dtype).eps * v.abs().clamp_min(1.0)
+        v = torch.where(~done & collapsed, lo, v)
+        done = done | (f.abs() <= _F_TOL) | collapsed
         v = torch.where(done, v, candidate)
     s = torch.where(done, v.exp(), lo.exp())
     s = torch.where(inside, torch.ones_like(s), s)
@@ -216,17 +222,36 @@ def project_kl_cov(cov: torch.Tensor, old_cov: torch.Tensor, chol_old: torch.Ten
     whitened = rel @ rel.transpose(-1, -2)
     n, dim = whitened.shape[0], whitened.shape[-1]
     with torch.no_grad():
-        tiny = torch.finfo(cov.dtype).tiny
-        if bool(mask.all()):
-            rho = torch.linalg.eigvalsh(whitened).clamp_min(tiny)
-        else:
-            rho = torch.ones(n, dim, dtype=cov.dtype, device=cov.device)
-            if bool(mask.any()):
-                rho[mask] = torch.linalg.eigvalsh(whitened[mask]).clamp_min(tiny)
+        rho = torch.ones(n, dim, dtype=cov.dtype, device=cov.device)
+        ill = torch.zeros(n, dtype=torch.bool, device=cov.device)
+        if bool(mask.any()):
+            rho_act = torch.linalg.eigvalsh(whitened[mask])
+            rho[mask] = rho_act
+            # eigvalsh resolves rho_min only to about 1e-16 cond(W) relative; beyond 1e8 take
+            # the singular values of M (W = M M^T), accurate to about 1e-16 sqrt(cond(W)).
+            ill[mask] = rho_act[:, -1] > _ILL_CONDITIONED * rho_act[:, 0].clamp_min(0.0)
+        ill_any = bool(ill.any())
+        if ill_any:
+            vecs_ill, sing_ill, _ = torch.linalg.svd(rel[ill].detach())
+            rho[ill] = sing_ill.square().flip(-1)
+            vecs_ill = vecs_ill.flip(-1)
+        rho = rho.clamp_min(torch.finfo(cov.dtype).tiny)
         s, info = _solve_active(rho, bound, mask, dist.detach())
     s_mat = _FullWeight.apply(whitened, s, rho, rel.detach())[:, None, None]
     eye = torch.eye(dim, dtype=cov.dtype, device=cov.device)
-    chol_a = torch.linalg.cholesky(s_mat * eye + (1.0 - s_mat) * whitened)
+    chol_a, _ = torch.linalg.cholesky_ex(s_mat * eye + (1.0 - s_mat) * whitened)
     proj_white = symmetrize(torch.cholesky_solve(whitened, chol_a))
     proj = symmetrize(chol_old @ proj_white @ chol_old.transpose(-1, -2))
+    if ill_any:
+        # A = s I + (1 - s) W is as ill-conditioned as W there: form the value spectrally from
+        # the SVD (exact to rounding), keep the solve's gradient (same function, finite).
+        with torch.no_grad():
+            s_ill = s[ill].unsqueeze(-1)
+            rho_ill = rho[ill]
+            proj_rho = rho_ill / (s_ill + (1.0 - s_ill) * rho_ill)
+            basis = chol_old[ill] @ vecs_ill
+            exact = symmetrize((basis * proj_rho.unsqueeze(-2)) @ basis.transpose(-1, -2))
+            correction = torch.zeros_like(proj)
+            correction[ill] = exact - proj[ill]
+        proj = proj + correction
     return proj, dist, mask, info, s
