@@ -35,7 +35,7 @@ def test_actions_are_10_nm_torques_on_top_of_gravity():
     action = np.array([0.5, -1.0, 0.2, 0.0, 0.1, -0.3, 1.0], np.float32)
     _, _, _, _, info = env.step(action)
     assert np.allclose(info["tau_policy"], TORQUE_SCALE_NM * action.astype(float), atol=1e-12)
-    expected_energy = -1e-3 * float(((TORQUE_SCALE_NM * action.astype(float)) ** 2).sum())
+    expected_energy = -2e-4 * float(((TORQUE_SCALE_NM * action.astype(float)) ** 2).sum())
     assert math.isclose(info["reward_terms"]["energy"], expected_energy, rel_tol=1e-9)
     _, _, _, _, info = env.step(np.full(7, 3.0, np.float32))  # clipped to [-1, 1]
     assert np.allclose(info["tau_policy"], TORQUE_SCALE_NM, atol=1e-12)
@@ -45,9 +45,9 @@ def test_episodes_truncate_at_the_horizon_with_is_success_and_vectorize():
     envs = gym.make_vec("trpl_ros/PandaReachSparse-v0", num_envs=2)
     obs, _ = envs.reset(seed=[3, 4])
     assert obs.shape == (2, 21) and not np.array_equal(obs[0], obs[1])
-    for k in range(50):
+    for k in range(150):
         obs, reward, terminated, truncated, info = envs.step(np.zeros((2, 7), np.float32))
-        assert truncated.all() == (k == 49) and not terminated.any()
+        assert truncated.all() == (k == 149) and not terminated.any()
     assert "is_success" in info and not info["is_success"].any()
     envs.close()
 

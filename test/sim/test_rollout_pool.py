@@ -147,7 +147,7 @@ def test_bad_arguments_raise_value_errors():
     with pytest.raises(ValueError, match="invalid_trajectory"):
         RolloutConfig(invalid_trajectory="skip")
     with pytest.raises(ValueError, match="kp, kd"):
-        RolloutConfig(task="reach_dense", task_overrides={"control_dt_s": 0.004}).gains(0.004)
+        RolloutConfig(task="reach_dense").gains(make_task("reach_dense", control_dt_s=0.004))
     with RolloutPool(RolloutConfig(task="reach_dense"), num_workers=0) as pool:
         with pytest.raises(ValueError, match="policy: expected weights"):
             pool.run(lambda obs: np.zeros((obs.shape[0], 3)), MP, 2, seed=0)

@@ -122,10 +122,10 @@ def test_reach_rewards_and_success():
     qd = np.array([0.1, -0.2, 0, 0, 0, 0, 0.3])
     r = Readings(np.zeros(7), qd, np.array([0, 0, 2.0, 0, 0, 1.0, 0]), np.array([0.5, 0.0, 0.3]), ROD_DOWN_ROT)
     dense, sparse = make_task("reach_dense"), make_task("reach_sparse")
-    assert math.isclose(_reward(dense, r, goal, 3)[0], -0.05 - 1e-3 * 5.0, abs_tol=1e-12)
-    assert math.isclose(_reward(sparse, r, goal, 3)[0], -1e-3 * 5.0, abs_tol=1e-12)
+    assert math.isclose(_reward(dense, r, goal, 3)[0], -0.05 - 2e-4 * 5.0, abs_tol=1e-12)
+    assert math.isclose(_reward(sparse, r, goal, 3)[0], -2e-4 * 5.0, abs_tol=1e-12)
     last = _reward(sparse, r, goal, sparse.horizon - 1)[0]
-    assert math.isclose(last, -1e-3 * 5.0 - 200 * 0.05 - 10 * 0.14, abs_tol=1e-12)
+    assert math.isclose(last, -2e-4 * 5.0 - 200 * 0.05 - 10 * 0.14, abs_tol=1e-12)
     assert not dense.success(r, goal)
     near = Readings(r.q, r.qd, r.tau_policy, goal.pos + np.array([0.0, 0.0, 0.0199]), r.rod_rot)
     assert dense.success(near, goal)

@@ -69,7 +69,7 @@ def test_energy_counts_the_torque_minus_gravity():
     extra = np.array([1.0, -2.0, 0.5, 0.0, 0.3, 0.0, -0.1])
     out = sim.step(controller.gravity(sim.state()[0]) + extra)
     assert np.allclose(out.info["tau_policy"], extra, atol=1e-12)
-    assert math.isclose(out.info["reward_terms"]["energy"], -1e-3 * float(extra @ extra), rel_tol=1e-12)
+    assert math.isclose(out.info["reward_terms"]["energy"], -2e-4 * float(extra @ extra), rel_tol=1e-12)
 
 
 def test_goal_switch_shows_and_scores_the_new_goal_from_step_20():

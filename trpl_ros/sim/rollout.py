@@ -55,8 +55,8 @@ class RolloutConfig:
     """Policy input: "context" (the context observation), "full", or "auto" = context for
     MP3-BB, full when replanning."""
     kp: tuple | None = None
-    """PD stiffness [7] N m/rad; None = the preset made for the task's control period
-    (``GAINS_THESIS_50HZ`` at 20 ms, ``GAINS_100HZ`` at 10 ms)."""
+    """PD stiffness [7] N m/rad; None = the task's own ``gains``, else the preset made for its
+    control period (``GAINS_THESIS_50HZ`` at 20 ms, ``GAINS_100HZ`` at 10 ms)."""
     kd: tuple | None = None
     """PD damping [7] N m s/rad; None as for ``kp``."""
     mp_dt_s: float | None = None
@@ -72,10 +72,13 @@ class RolloutConfig:
         if (self.kp is None) != (self.kd is None):
             raise ValueError("kp, kd: give both gain vectors or neither")
 
-    def gains(self, control_dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """(kp, kd) for a control period: the configured ones or the matching preset."""
+    def gains(self, task) -> tuple[np.ndarray, np.ndarray]:
+        """(kp, kd) for ``task``: the configured ones, the task's, or the period's preset."""
         if self.kp is not None:
             return np.asarray(self.kp, dtype=float), np.asarray(self.kd, dtype=float)
+        if task.gains is not None:
+            return task.gains.kp.copy(), task.gains.kd.copy()
+        control_dt_s = task.control_dt_s
         preset: PDGains
         for preset in (GAINS_THESIS_50HZ, GAINS_100HZ):
             if timing.s_to_ns(preset.control_dt_s) == timing.s_to_ns(control_dt_s):
@@ -156,7 +159,7 @@ class RolloutPool:
         self.num_workers = (os.cpu_count() or 1) if num_workers is None else int(num_workers)
         if self.num_workers < 0:
             raise ValueError(f"num_workers: expected an integer >= 0, got {num_workers}")
-        kp, kd = config.gains(self.task.control_dt_s)
+        kp, kd = config.gains(self.task)
         self._local = None
         self._connections = []
         self._processes = []

@@ -110,7 +110,12 @@ class Task:
     diverged_reward : float
         Reward of the step in which the simulation diverged (the episode then ends). Below any
         regular episode's return, so that diverging never pays.
+    gains : trpl_ros.control.PDGains or None
+        PD gains tuned for this task at its default control period (None when the period was
+        overridden: the caller must then choose gains).
     """
+
+    gains = None
 
     name: str = ""
     scene: str = ""

@@ -9,7 +9,7 @@ Constants are those of the reference implementation the thesis' figures come fro
 - Context (x, y, yaw): x ~ U[0.3, 0.6] m, y ~ U[-0.45, 0.45] m, yaw ~ U[0, 2 pi) rad; goals
   closer than 0.3 m (in the plane) to the box start are redrawn. Goal z = 0 (the box origin's
   height at rest).
-- 100 control steps of 20 ms (2 s), physics step 2 ms.
+- 100 control steps of 20 ms (2 s), physics step 2 ms; PD gains ``GAINS_THESIS_50HZ``.
 - Success at the last step: |box - goal| <= 0.05 m and 2 arccos|<q_box, q_goal>| <= 0.5 rad.
 
 Reward, with tau the policy's torque *excluding* gravity compensation (N m),
@@ -36,6 +36,7 @@ import math
 
 import numpy as np
 
+from trpl_ros.control import GAINS_THESIS_50HZ
 from trpl_ros.sim.robot import HOME_Q, ROD_DOWN_ROT, solve_ik
 from trpl_ros.sim.tasks import rewards
 from trpl_ros.sim.tasks.base import Goal, GoalSchedule, Readings, Task
@@ -104,6 +105,7 @@ class BoxPushing(Task):
             raise ValueError(f"switch_step: expected 0 < switch_step < horizon = {self.horizon}, got {self.switch_step}")
         suffix = "_goal_switch" if goal_switch else ("_dense" if reward == "dense" else "_temporal_sparse")
         self.name = "box_pushing" + suffix
+        self.gains = GAINS_THESIS_50HZ if self.control_dt_ns == 20_000_000 else None
         self._start_q = None
 
     # -- contexts and goals ---------------------------------------------------------------------

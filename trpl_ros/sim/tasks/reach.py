@@ -7,22 +7,34 @@ Constants (chosen here; see docs/tasks.md for why):
 - Context = goal point, uniform in the box x in [0.40, 0.55], y in [-0.15, 0.15],
   z in [0.20, 0.35] m: 10 to 30 cm from the start tip, well inside the workspace, so the map
   from goal to final joint configuration is smooth and nearly linear.
-- 50 control steps of 20 ms (1 s), physics step 2 ms (the thesis' box-pushing timing).
+- 150 control steps of 10 ms (1.5 s; the project's default 100 Hz control), physics step 2 ms.
+  An MP whose tau is 1 s arrives with 0.5 s to settle: with the gains below, the plain
+  "ProDMP goal = IK of the goal point" policy already ends within 2 cm in 100 of 100 random
+  contexts (median 6 mm), so MP3-BB only has to learn that smooth map.
+- Gains ``GAINS`` (10 ms zero-order hold): the stiffness of ``GAINS_100HZ`` with more damping
+  on joints 1-4 (2.5, 12, 2.5, 8 N m s/rad): ``GAINS_100HZ``'s 1.5 leaves the shoulder and
+  elbow oscillating (damping ratio < 0.1) for seconds. Joints 2 and 4 take large damping
+  without approaching the sampled-loop bound (max |eig(dt M^-1 Kd)| stays 1.36 < 2 over the
+  reach workspace, set by the wrist and the q1 = -q3 direction).
 - Success: final tip-goal distance <= 0.02 m.
 
 Rewards, with d = |tip - goal| (m) and tau the policy's torque excluding gravity (N m):
 
-- dense: r_t = -d - 1e-3 sum tau^2 every step.
-- temporally sparse (the thesis' reacher pattern, B.2.1): r_t = -1e-3 sum tau^2 every step; at
+- dense: r_t = -d - 2e-4 sum tau^2 every step.
+- temporally sparse (the thesis' reacher pattern, B.2.1): r_t = -2e-4 sum tau^2 every step; at
   the last step also -200 d - 10 sum qd^2 (the velocity term stops the arm from swinging
   through the goal at the end). The sparse observation also carries the phase k / horizon, as
   the thesis adds the step for step-based learners.
+
+The energy weight keeps the energy of a typical reach (sum tau^2 about 7e3 N^2 m^2 per
+episode, -1.4) well below the final distance term at the success radius (-200 * 0.02 = -4).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from trpl_ros.control import PDGains
 from trpl_ros.sim.robot import HOME_Q
 from trpl_ros.sim.tasks import rewards
 from trpl_ros.sim.tasks.base import Goal, GoalSchedule, Readings, Task
@@ -30,12 +42,19 @@ from trpl_ros.sim.tasks.base import Goal, GoalSchedule, Readings, Task
 GOAL_LOW_M = np.array([0.40, -0.15, 0.20])
 GOAL_HIGH_M = np.array([0.55, 0.15, 0.35])
 SUCCESS_DISTANCE_M = 0.02
-ENERGY_WEIGHT = 1e-3
+ENERGY_WEIGHT = 2e-4
 SPARSE_DISTANCE_WEIGHT = 200.0
 SPARSE_VELOCITY_WEIGHT = 10.0
 _IDENTITY_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
 
 REWARDS = ("dense", "sparse")
+
+GAINS = PDGains(
+    kp=np.array([120.0, 120.0, 120.0, 120.0, 50.0, 30.0, 10.0]),
+    kd=np.array([2.5, 12.0, 2.5, 8.0, 0.5, 0.5, 0.25]),
+    control_dt_s=0.01,
+)
+"""PD gains of the reach task at its 10 ms control period (see the module docstring)."""
 
 
 class Reach(Task):
@@ -45,12 +64,12 @@ class Reach(Task):
     ----------
     reward : {"dense", "sparse"}
     horizon, control_dt_s, physics_dt_s
-        50 steps of 0.02 s, physics 0.002 s by default.
+        150 steps of 0.01 s, physics 0.002 s by default.
     goal_low_m, goal_high_m : array, shape [3]
         Corners of the goal box, m.
     diverged_reward : float
-        -500: below the return of any regular episode (standing still scores about -15 dense,
-        -60 sparse).
+        -500: below the return of any regular episode (standing still scores about -40 dense,
+        -56 sparse).
     """
 
     scene = "reach"
@@ -60,8 +79,8 @@ class Reach(Task):
     def __init__(
         self,
         reward: str = "dense",
-        horizon: int = 50,
-        control_dt_s: float = 0.02,
+        horizon: int = 150,
+        control_dt_s: float = 0.01,
         physics_dt_s: float = 0.002,
         goal_low_m=GOAL_LOW_M,
         goal_high_m=GOAL_HIGH_M,
@@ -77,6 +96,7 @@ class Reach(Task):
         if self.goal_low_m.shape != (3,) or self.goal_high_m.shape != (3,) or np.any(self.goal_low_m > self.goal_high_m):
             raise ValueError("goal_low_m, goal_high_m: expected two [3] corners with low <= high")
         self.obs_dim = 20 + (reward == "sparse")
+        self.gains = GAINS if self.control_dt_ns == 10_000_000 else None
 
     def sample_context(self, rng: np.random.Generator) -> np.ndarray:
         """Goal point [3] m, uniform in the goal box."""
