@@ -363,3 +363,27 @@ def _merge(answers: list[dict], blocks: list[tuple[int, np.ndarray]], size: int)
             merged[name][positions] = value
     merged.setdefault("errors", {})
     return merged
+
+
+def evaluate(pool: RolloutPool, policy, mp, num_episodes: int = 100, seed: int = 0) -> dict[str, float]:
+    """Deterministic evaluation: fixed contexts from ``seed``, the policy as given.
+
+    Pass a deterministic policy (the Gaussian's mean); the same pool configuration, policy and
+    seed then give the same numbers on every call and for any number of workers.
+
+    Returns
+    -------
+    dict
+        ``success_rate`` (fraction), ``mean_final_error_m`` (final position error, m),
+        ``mean_final_rotation_error_rad``, ``mean_energy`` (sum_t sum_j tau_policy^2 per
+        episode, N^2 m^2), ``mean_return``, ``diverged_rate``.
+    """
+    batch = pool.run(policy, mp, num_episodes, seed)
+    return {
+        "success_rate": float(batch.success.mean()),
+        "mean_final_error_m": float(batch.final_position_error_m.mean()),
+        "mean_final_rotation_error_rad": float(batch.final_rotation_error_rad.mean()),
+        "mean_energy": float(batch.energy.mean()),
+        "mean_return": float(batch.returns.mean()),
+        "diverged_rate": float(batch.diverged.mean()),
+    }
