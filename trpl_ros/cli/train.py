@@ -1,4 +1,5 @@
-"""``train``: run an on-policy experiment from a YAML config (or resume one).
+"""``train``: run an experiment from a YAML config (or resume one): on-policy PPO / TRPL, or
+off-policy Vlearn when the config says ``algorithm: {name: vlearn}``.
 
     train --config config/experiments/ppo_bandit_tiny.yaml [--set key=value ...] [--seed N]
           [--out DIR] [--resume PATH]
@@ -50,18 +51,25 @@ def main(argv: list[str] | None = None) -> int:
         overrides.append(f"trainer.out_dir={args.out}")
     # Imported here so that `train --help` stays fast.
     from trpl_ros.learning.trainer import Trainer
+    from trpl_ros.learning.vlearn_trainer import (VlearnTrainer, is_vlearn_config, load_vlearn_config,
+                                                  read_config_data)
     try:
         if args.resume is not None:
             if args.config is not None:
                 raise ConfigError("--config and --resume: give one (a resumed run uses its checkpoint's config)")
             edit = lambda data: apply_overrides(data, overrides)  # noqa: E731
             from trpl_ros.learning.checkpoint import read_meta
-            ensure_registered(str(read_meta(args.resume).get("config", {}).get("env", {}).get("id", "")))
-            trainer = Trainer.from_checkpoint(args.resume, config_edit=edit)
+            saved = read_meta(args.resume).get("config", {})
+            ensure_registered(str(saved.get("env", {}).get("id", "")))
+            trainer_cls = VlearnTrainer if is_vlearn_config(saved) else Trainer
+            trainer = trainer_cls.from_checkpoint(args.resume, config_edit=edit)
         else:
-            cfg = load_config(args.config, overrides)
+            if is_vlearn_config(read_config_data(args.config, overrides)):  # algorithm.name: vlearn
+                cfg, trainer_cls = load_vlearn_config(args.config, overrides), VlearnTrainer
+            else:
+                cfg, trainer_cls = load_config(args.config, overrides), Trainer
             ensure_registered(cfg.env.id)
-            trainer = Trainer(cfg)
+            trainer = trainer_cls(cfg)
         out = trainer.out_dir
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.yaml").write_text(yaml.safe_dump(to_dict(trainer.cfg), sort_keys=False))
