@@ -1,7 +1,6 @@
 # MP3-BB on reach (dense reward): the demo's skill. Thesis table B.1 (5D reacher, MP3-BB column)
 # adapted to the Panda: ProMP 5 basis + 1 zero basis, relative to the start configuration,
 # 64 episodes per iteration, eps_mu 0.05, eps_Sigma 0.0005, 100 epochs, no critic.
-method: mp3
 name: mp3bb_reach
 seed: 0
 task:
@@ -21,6 +20,7 @@ policy:
 value:
   use_critic: false
 algorithm:
+  name: mp3
   surrogate: trpl
   projection: kl
   mean_bound: 0.05

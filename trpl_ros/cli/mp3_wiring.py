@@ -78,7 +78,7 @@ def record_episodes(config: RolloutConfig, policy: Callable, mp, num_episodes: i
     task = make_task(config.task, **config.task_overrides)
     models = robot.load_models(task.scene)
     sims = [PandaSim(task, models=models) for _ in range(num_episodes)]
-    kp, kd = config.gains(task.control_dt_s)
+    kp, kd = config.gains(task)
     controller = PDGravityController(sims[0].pin_model, kp, kd)
     use_context = config.observation == "context" or (config.observation == "auto" and config.replan_every is None)
     T, n = task.horizon, num_episodes

@@ -1,7 +1,8 @@
 """Typed configuration of MP3 / MP3-BB experiments (thesis chapter 4, table B.2).
 
-An MP3 experiment file has ``method: mp3`` at the top level; everything else reuses the
-learning core's sections (``policy``, ``value``, ``algorithm``, ``trainer``) plus two of its own:
+An MP3 experiment file says ``algorithm: {name: mp3, ...}`` (the ``train`` CLI dispatches on
+``algorithm.name``, as for Vlearn); it reuses the learning core's sections (``policy``,
+``algorithm``'s update fields, ``trainer``) plus a critic switch in ``value`` and two of its own:
 ``task`` (what the rollouts run, including the replanning interval k) and ``mp`` (the movement
 primitive the policy's weights parameterize). ``task.replan_every: null`` is MP3-BB (k = T).
 
@@ -22,7 +23,7 @@ from trpl_ros.learning.config import (AlgorithmConfig, ConfigError, PolicyConfig
                                       apply_overrides, from_dict)
 
 METHOD = "mp3"
-"""Value of the top-level ``method`` key that marks an MP3 experiment."""
+"""Value of ``algorithm.name`` that marks an MP3 experiment."""
 MP_TYPES = ("prodmp", "promp")
 
 
@@ -82,9 +83,14 @@ class MP3ValueConfig:
 
 
 @dataclass
+class MP3AlgorithmConfig(AlgorithmConfig):
+    name: str = METHOD
+    """Must be ``mp3``: selects the MP3 trainer in the ``train`` CLI. The update itself is the
+    learning core's (``surrogate: trpl`` = MP3 / MP3-BB, ``ppo`` = MP3-PPO / MP3-BB-PPO)."""
+
+
+@dataclass
 class MP3ExperimentConfig:
-    method: str = METHOD
-    """Must be ``mp3``: selects the MP3 trainer in the ``train`` CLI."""
     name: str = "mp3"
     """Experiment name (logged)."""
     seed: int = 0
@@ -93,12 +99,12 @@ class MP3ExperimentConfig:
     mp: MPConfig = field(default_factory=MPConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     value: MP3ValueConfig = field(default_factory=MP3ValueConfig)
-    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
+    algorithm: MP3AlgorithmConfig = field(default_factory=MP3AlgorithmConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
     def __post_init__(self):
-        if self.method != METHOD:
-            raise ConfigError(f"method: expected {METHOD!r} for an MP3 experiment, got {self.method!r}")
+        if self.algorithm.name != METHOD:
+            raise ConfigError(f"algorithm.name: expected {METHOD!r} for an MP3 experiment, got {self.algorithm.name!r}")
         if self.mp.type not in MP_TYPES:
             raise ConfigError(f"mp.type: expected one of {MP_TYPES}, got {self.mp.type!r}")
         k = self.task.replan_every
@@ -112,8 +118,9 @@ class MP3ExperimentConfig:
 
 
 def is_mp3_data(data: dict) -> bool:
-    """Whether a parsed experiment mapping is an MP3 experiment (``method: mp3``)."""
-    return isinstance(data, dict) and data.get("method") == METHOD
+    """Whether a parsed experiment mapping is an MP3 experiment (``algorithm: {name: mp3}``)."""
+    algorithm = data.get("algorithm") if isinstance(data, dict) else None
+    return isinstance(algorithm, dict) and algorithm.get("name") == METHOD
 
 
 def read_experiment_yaml(path: str | Path) -> dict:
@@ -131,5 +138,5 @@ def load_mp3_config(path: str | Path | None = None, overrides: list[str] | None 
     """An ``MP3ExperimentConfig`` from YAML ``path`` (or the defaults) plus ``key=value`` overrides."""
     data = {} if path is None else read_experiment_yaml(path)
     apply_overrides(data, overrides or [])
-    data.setdefault("method", METHOD)
+    data.setdefault("algorithm", {}).setdefault("name", METHOD)
     return from_dict(MP3ExperimentConfig, data)

@@ -104,7 +104,7 @@ def segment_table(segments, num_episodes: int) -> dict[str, np.ndarray]:
     dones = np.ones((s, num_episodes), bool)
     for i, seg in enumerate(segments):
         episodes = np.asarray(seg.episodes, dtype=int)
-        if np.any(valid[i, episodes]):
+        if np.unique(episodes).size != episodes.size:
             raise ValueError(f"segments[{i}].episodes: expected distinct episode indices, got {episodes}")
         returns[i, episodes] = seg.returns
         dones[i, episodes] = seg.done
