@@ -51,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         overrides.append(f"trainer.out_dir={args.out}")
     # Imported here so that `train --help` stays fast.
     from trpl_ros.learning.trainer import Trainer
+    from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config
     from trpl_ros.learning.vlearn_trainer import (VlearnTrainer, is_vlearn_config, load_vlearn_config,
                                                   read_config_data)
     try:
@@ -62,14 +63,22 @@ def main(argv: list[str] | None = None) -> int:
             saved = read_meta(args.resume).get("config", {})
             ensure_registered(str(saved.get("env", {}).get("id", "")))
             trainer_cls = VlearnTrainer if is_vlearn_config(saved) else Trainer
-            trainer = trainer_cls.from_checkpoint(args.resume, config_edit=edit)
+            if is_mp3_data(saved):  # MP3 trainers are wired to the simulation there
+                trainer = importlib.import_module("trpl_ros.cli.mp3_wiring").resume_trainer(args.resume, edit)
+            else:
+                trainer = trainer_cls.from_checkpoint(args.resume, config_edit=edit)
         else:
-            if is_vlearn_config(read_config_data(args.config, overrides)):  # algorithm.name: vlearn
+            data = read_config_data(args.config, overrides)
+            if is_mp3_data(data):  # algorithm.name: mp3
+                trainer = importlib.import_module("trpl_ros.cli.mp3_wiring").build_trainer(
+                    load_mp3_config(args.config, overrides))
+            elif is_vlearn_config(data):  # algorithm.name: vlearn
                 cfg, trainer_cls = load_vlearn_config(args.config, overrides), VlearnTrainer
             else:
                 cfg, trainer_cls = load_config(args.config, overrides), Trainer
-            ensure_registered(cfg.env.id)
-            trainer = trainer_cls(cfg)
+            if not is_mp3_data(data):
+                ensure_registered(cfg.env.id)
+                trainer = trainer_cls(cfg)
         out = trainer.out_dir
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.yaml").write_text(yaml.safe_dump(to_dict(trainer.cfg), sort_keys=False))
