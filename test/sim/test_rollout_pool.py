@@ -153,3 +153,17 @@ def test_bad_arguments_raise_value_errors():
             pool.run(lambda obs: np.zeros((obs.shape[0], 3)), MP, 2, seed=0)
         with pytest.raises(ValueError, match="contexts"):
             pool.run(_policy, MP, 2, seed=0, contexts=np.zeros((3, 3)))
+
+
+def test_the_workers_batched_sampling_equals_per_step_sampling_bit_for_bit():
+    """The rollout samples a segment with sample_many; a node calls sample(t_k) per step."""
+    rng = np.random.default_rng(1)
+    segment = plan_segment(MP, rng.normal(size=MP.num_params), 25, START_Q, np.zeros(7), TASK,
+                           num_steps=25, mp_dt_s=0.01)
+    sampler = segment.sampler()
+    times = [TASK.step_time_s(k) for k in range(25, 50)]
+    many_q, many_qd = sampler.sample_many(times)
+    for j, t in enumerate(times):
+        q, qd = sampler.sample(t)
+        assert np.array_equal(q, many_q[j]) and np.array_equal(qd, many_qd[j])
+        assert np.array_equal(q, segment.positions[2 * j])  # control times are knots
