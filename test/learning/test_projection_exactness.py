@@ -20,6 +20,16 @@ N_PAIRS = 10_000
 F64 = torch.float64
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """Batched small ops gain nothing from a second thread on the shared 2-core CI machine, and
+    lose a lot when the other core is busy."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def _random_spd(gen: torch.Generator, n: int, dim: int) -> torch.Tensor:
     """SPD matrices with eigenvalues in about [0.05, 5]: random rotation, log-uniform spectrum."""
     q, _ = torch.linalg.qr(torch.randn(n, dim, dim, generator=gen, dtype=F64))

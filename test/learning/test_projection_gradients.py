@@ -11,6 +11,16 @@ import torch
 from trpl_ros.learning.projections import cov_distance, project, trust_region_loss
 
 F64 = torch.float64
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """Batched small ops gain nothing from a second thread on the shared 2-core CI machine, and
+    lose a lot when the other core is busy."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 KINDS = ("kl", "w2", "frob")
 
 
@@ -109,7 +119,7 @@ def test_float32_inputs_come_back_float32_and_inside_states_bit_identical():
     assert pm.dtype == torch.float32 and pc.dtype == torch.float32
     assert torch.equal(pm[0], mean32[0]) and torch.equal(pc[0], cov32[0])
     # The bound holds up to the float32 rounding of the output (relative 2^-24 per entry).
-    dist = cov_distance("kl", pc.double(), old_cov, diag=False)
+    dist = cov_distance("kl", pc.detach().double(), old_cov, diag=False)
     assert float(dist.max()) <= 0.02 * (1 + 1e-4)
     (pm.sum() + pc.sum()).backward()
     assert mean32.grad.dtype == torch.float32 and torch.isfinite(cov32.grad).all()

@@ -24,6 +24,16 @@ from trpl_ros.learning.projections import (entropy_control, gaussian_entropy, ga
 F64 = torch.float64
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """Batched small ops gain nothing from a second thread on the shared 2-core CI machine, and
+    lose a lot when the other core is busy."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def _sym_from_vech(vec: np.ndarray, dim: int) -> np.ndarray:
     mat = np.zeros((dim, dim))
     mat[np.tril_indices(dim)] = vec

@@ -13,6 +13,16 @@ from trpl_ros.learning.projections import (cov_distance, mean_distance, project,
 from trpl_ros.learning.projections.kl_projection import solve_interpolation
 
 F64 = torch.float64
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """Batched small ops gain nothing from a second thread on the shared 2-core CI machine, and
+    lose a lot when the other core is busy."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 KINDS = ("kl", "w2", "frob")
 
 

@@ -105,6 +105,8 @@ def solve_interpolation(ratio: torch.Tensor, bound: torch.Tensor, kl_full: torch
     v = (0.5 * (log_eps - kl_full.clamp_min(tiny).log())).clamp(lo, hi)
     v = torch.where(inside, hi, v)
     done = inside
+    # |v| <= |lo| throughout, so this bounds 8 ulps of every iterate from above.
+    collapse_width = _BRACKET_ULPS * torch.finfo(ratio.dtype).eps * lo.abs().clamp_min(1.0)
     iterations = 0
     while iterations < max_iterations and not bool(done.all()):
         iterations += 1
@@ -118,7 +120,7 @@ def solve_interpolation(ratio: torch.Tensor, bound: torch.Tensor, kl_full: torch
         candidate = torch.where((newton > lo) & (newton < hi), newton, 0.5 * (lo + hi))
         # Stop on the residual, or when the bracket has shrunk to a few ulps of v: then F is at
         # its rounding floor (about 1e-11 for eps ~ 1e-10) and the feasible end lo is the answer.
-        collapsed = (hi - lo) <= _BRACKET_ULPS * torch.finfo(v.dtype).eps * v.abs().clamp_min(1.0)
+        collapsed = (hi - lo) <= collapse_width
         v = torch.where(~done & collapsed, lo, v)
         done = done | (f.abs() <= _F_TOL) | collapsed
         v = torch.where(done, v, candidate)
