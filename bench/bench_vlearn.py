@@ -1,0 +1,131 @@
+"""Vlearn vs on-policy TRPL vs PPO at a fixed env-step budget: sample efficiency as a ratio.
+
+Every algorithm runs ``--seeds`` seeds for (at least) ``--budget`` env steps, evaluating the
+deterministic policy after every epoch / iteration. The threshold is set from the same run's
+baseline: the initial policy's evaluation return R0 (seed-averaged; the initial mean action is
+~0) improved by ``--improvement`` of |R0|. Figures, one JSON line each:
+
+- ``<name>_final_eval``: final evaluation return IQM over seeds with a 95% bootstrap CI, the
+  env steps at which each seed first reached the threshold (null: never within the budget),
+  wall seconds per 1000 env steps.
+- ``steps_to_threshold_ratio``: median steps-to-threshold of each baseline / that of Vlearn
+  (> 1: Vlearn needs fewer env steps; seeds that never reach it count as infinitely many).
+
+    PYTHONPATH=. python bench/bench_vlearn.py                                  # Panda reach
+    PYTHONPATH=. python bench/bench_vlearn.py --env Ant-v5 --budget 1000000    # thesis scale (hours)
+
+The on-policy baselines use the thesis' Gymnasium settings (table C.1: 2048 samples per
+iteration, ``ppo_mujoco`` / ``trpl_kl_mujoco``), Vlearn ``vlearn_reach`` (table C.1 values).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from trpl_ros.cli.report import stratified_bootstrap_ci
+from trpl_ros.cli.train import ensure_registered
+from trpl_ros.learning.config import load_config
+from trpl_ros.learning.trainer import Trainer
+from trpl_ros.learning.vlearn_trainer import VlearnTrainer, load_vlearn_config
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "config" / "experiments"
+
+
+class _Curve:
+    """Callback recording (env steps, evaluation return) after every iteration."""
+
+    def __init__(self):
+        self.points: list[tuple[int, float]] = []
+
+    def on_train_start(self, trainer) -> None:
+        pass
+
+    def on_iteration_end(self, trainer, metrics) -> None:
+        if "eval/return_mean" in metrics:
+            self.points.append((trainer.env_steps, metrics["eval/return_mean"]))
+
+    def on_train_end(self, trainer) -> None:
+        pass
+
+
+def _run(kind: str, name: str, env_id: str, seed: int, budget: int, eval_episodes: int, overrides: list[str]):
+    with tempfile.TemporaryDirectory() as out:
+        common = [f"env.id={env_id}", f"seed={seed}", f"trainer.out_dir={out}", "trainer.eval_every=1",
+                  f"trainer.eval_episodes={eval_episodes}", "trainer.progress_bar=false", "trainer.tensorboard=false",
+                  "trainer.checkpoint_every=0"]
+        if kind == "vlearn":
+            cfg = load_vlearn_config(CONFIG_DIR / f"{name}.yaml", common + overrides)
+            per_iteration = cfg.algorithm.updates_per_epoch * cfg.env.num_envs
+            cfg.trainer.iterations = math.ceil(budget / per_iteration)
+            make = VlearnTrainer
+        else:
+            cfg = load_config(CONFIG_DIR / f"{name}.yaml", common + overrides)
+            cfg.trainer.iterations = math.ceil(budget / cfg.trainer.samples_per_iteration)
+            make = Trainer
+        curve = _Curve()
+        trainer = make(cfg, callbacks=[curve], default_callbacks=False)
+        initial = trainer.evaluate()["eval/return_mean"]
+        start = time.perf_counter()
+        trainer.train()
+        wall = time.perf_counter() - start
+        steps = trainer.env_steps
+        trainer.close()
+    return initial, curve.points, wall, steps
+
+
+def _steps_to(points: list[tuple[int, float]], threshold: float) -> int | None:
+    return next((s for s, r in points if r >= threshold), None)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--env", default="trpl_ros/PandaReachDense-v0")
+    ap.add_argument("--budget", type=int, default=30_000, help="env steps per run")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--improvement", type=float, default=0.25,
+                    help="threshold = R0 + improvement * |R0| (R0: initial evaluation return)")
+    ap.add_argument("--vlearn", default="vlearn_reach")
+    ap.add_argument("--baselines", nargs="+", default=["trpl_kl_mujoco", "ppo_mujoco"])
+    ap.add_argument("--vlearn-set", action="append", default=[], help="override for the Vlearn config")
+    args = ap.parse_args()
+    ensure_registered(args.env)
+    torch.set_num_threads(1)
+    runs = {}
+    for kind, name, overrides in [("vlearn", args.vlearn, args.vlearn_set),
+                                  *[("onpolicy", b, []) for b in args.baselines]]:
+        runs[name] = [_run(kind, name, args.env, seed, args.budget, args.eval_episodes, overrides)
+                      for seed in range(args.seeds)]
+    r0 = float(np.mean([run[0] for name in runs for run in runs[name]]))
+    threshold = r0 + args.improvement * abs(r0)
+    medians = {}
+    for name, seeds in runs.items():
+        finals = np.array([points[-1][1] for _, points, _, _ in seeds])
+        to_threshold = [_steps_to(points, threshold) for _, points, _, _ in seeds]
+        medians[name] = float(np.median([math.inf if s is None else s for s in to_threshold]))
+        iqm, lo, hi = stratified_bootstrap_ci({args.env: finals})
+        print(json.dumps({
+            "figure": f"{name}_final_eval", "env": args.env, "seeds": args.seeds,
+            "env_steps": int(seeds[0][3]), "initial_return_mean": float(np.mean([s[0] for s in seeds])),
+            "return_iqm": iqm, "return_ci95": [lo, hi], "threshold": threshold,
+            "steps_to_threshold": to_threshold,
+            "wall_s_per_1000_steps": float(np.mean([1000 * s[2] / s[3] for s in seeds])),
+            "curve_seed0": seeds[0][1]}))
+    for name in args.baselines:
+        ratio = medians[name] / medians[args.vlearn] if math.isfinite(medians[args.vlearn]) else None
+        print(json.dumps({"figure": "steps_to_threshold_ratio", "env": args.env, "baseline": name,
+                          "vlearn": args.vlearn, "baseline_median_steps": medians[name],
+                          "vlearn_median_steps": medians[args.vlearn],
+                          "ratio": ratio if ratio is None or math.isfinite(ratio) else "inf"}))
+
+
+if __name__ == "__main__":
+    main()
