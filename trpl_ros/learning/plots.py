@@ -1,0 +1,80 @@
+"""Figures of MP episodes: desired vs executed joint trajectories, energy vs precision.
+
+Pure matplotlib on arrays (Agg backend, files only); the CLI (``trpl_ros.cli.mp3_plot``) and
+the benchmark produce the arrays.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_desired_vs_executed(times_s: np.ndarray, q_des: np.ndarray, q: np.ndarray, path: str | Path,
+                             replan_times_s: np.ndarray | None = None, title: str = "") -> Path:
+    """One panel per joint: desired (dashed) and executed (solid) positions of one episode.
+
+    Parameters
+    ----------
+    times_s : array, shape [T + 1]
+        t_k, s.
+    q_des : array, shape [T, dof]
+        Desired positions the controller tracked at t_0 .. t_{T-1}, rad.
+    q : array, shape [T + 1, dof]
+        Measured positions at t_0 .. t_T, rad.
+    path : file to write (PNG)
+    replan_times_s : array, optional
+        Replanning instants, drawn as vertical lines.
+    """
+    times_s, q_des, q = np.asarray(times_s), np.asarray(q_des), np.asarray(q)
+    if q.ndim != 2 or q.shape[0] != times_s.shape[0] or q_des.shape != (q.shape[0] - 1, q.shape[1]):
+        raise ValueError(f"times_s, q_des, q: expected shapes [T + 1], [T, dof], [T + 1, dof], got "
+                         f"{list(times_s.shape)}, {list(q_des.shape)}, {list(q.shape)}")
+    dof = q.shape[1]
+    fig, axes = plt.subplots(dof, 1, figsize=(7, 1.6 * dof), sharex=True)
+    axes = np.atleast_1d(axes)
+    for j, ax in enumerate(axes):
+        ax.plot(times_s[:-1], q_des[:, j], "--", color="tab:orange", label="desired")
+        ax.plot(times_s, q[:, j], "-", color="tab:blue", label="executed")
+        for t in [] if replan_times_s is None else replan_times_s:
+            ax.axvline(t, color="0.7", lw=0.8)
+        ax.set_ylabel(f"q{j + 1} [rad]")
+    axes[0].legend(loc="best", fontsize="small")
+    axes[-1].set_xlabel("t [s]")
+    if title:
+        axes[0].set_title(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_energy_vs_precision(points: dict, path: str | Path, title: str = "") -> Path:
+    """Scatter of episode energy (sum tau^2, N^2 m^2) against final position error (m).
+
+    ``points`` maps a label to (energy [E], final_error_m [E]); log-log axes, as the
+    quantities span decades (thesis fig. 4.4c).
+    """
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for label, (energy, error) in points.items():
+        ax.scatter(np.asarray(error), np.asarray(energy), s=12, label=label, alpha=0.7)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("final position error [m]")
+    ax.set_ylabel("episode energy sum tau^2 [N^2 m^2]")
+    ax.legend(fontsize="small")
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
