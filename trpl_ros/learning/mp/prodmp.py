@@ -28,6 +28,7 @@ import math
 
 import torch
 
+from trpl_ros.learning.mp.apply_basis import apply_basis
 from trpl_ros.learning.mp.basis import dmp_centres_and_bandwidths, exponential_phase, normalized_rbf
 from trpl_ros.learning.mp.checks import (
     as_tensor,
@@ -148,8 +149,9 @@ def initial_condition_coefficients(
     -------
     c1, c2 : Tensor, shape [*batch, dof]
     """
-    dy = init_pos - torch.matmul(weights_goal, basis_pos_at_init.unsqueeze(-1)).squeeze(-1)
-    dv = init_vel - torch.matmul(weights_goal, basis_vel_at_init.unsqueeze(-1)).squeeze(-1)
+    # Elementwise product + sum: batched matvecs through bmm cost ~1 us per tiny matrix.
+    dy = init_pos - (weights_goal * basis_pos_at_init.unsqueeze(-2)).sum(-1)
+    dv = init_vel - (weights_goal * basis_vel_at_init.unsqueeze(-2)).sum(-1)
     delay = (init_time_s - reference_time_s).unsqueeze(-1)
     slope = dv + k * dy
     growth = torch.exp(k * delay)
@@ -337,16 +339,14 @@ class ProDMP:
         y2 = shifted * y1
         dy1 = -self._k * y1
         dy2 = y1 - self._k * y2
-        basis = torch.stack([
-            torch.cat([y1.unsqueeze(-1), y2.unsqueeze(-1), pos_basis], -1),
-            torch.cat([dy1.unsqueeze(-1), dy2.unsqueeze(-1), vel_basis], -1),
-        ], dim=-3)  # [*bt, 2, T, K + 2]
-        batch = torch.broadcast_shapes(c1.shape[:-1], weights_goal.shape[:-2])
+        pos_full = torch.cat([y1.unsqueeze(-1), y2.unsqueeze(-1), pos_basis], -1)  # [*bt, T, K+2]
+        vel_full = torch.cat([dy1.unsqueeze(-1), dy2.unsqueeze(-1), vel_basis], -1)
+        batch = torch.broadcast_shapes(c1.shape[:-1], weights_goal.shape[:-2], times.shape[:-1])
         coefficients = torch.cat([
-            c1.unsqueeze(-1), c2.unsqueeze(-1), weights_goal.expand(*batch, -1, -1)
-        ], -1)  # [*batch, D, K + 2]
-        out = torch.matmul(basis, coefficients.transpose(-1, -2).unsqueeze(-3))  # [*batch, 2, T, D]
-        return out[..., 0, :, :], out[..., 1, :, :]
+            c1.unsqueeze(-1).expand(*batch, -1, -1), c2.unsqueeze(-1).expand(*batch, -1, -1),
+            weights_goal.expand(*batch, -1, -1),
+        ], -1)  # [*batch, D, K+2]
+        return apply_basis(pos_full, vel_full, coefficients)
 
 
 def _column_maxima(

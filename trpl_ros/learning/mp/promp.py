@@ -16,6 +16,7 @@ import math
 
 import torch
 
+from trpl_ros.learning.mp.apply_basis import apply_basis
 from trpl_ros.learning.mp.basis import linear_centres_and_bandwidths, normalized_rbf_and_derivative
 from trpl_ros.learning.mp.checks import (
     as_tensor,
@@ -152,11 +153,11 @@ class ProMP:
                 batches[name] = value.shape[:-1]
         broadcast_batch(batches)
 
-        weights = params.unflatten(-1, (self.num_dof, self.num_basis)).transpose(-1, -2)
+        weights = params.unflatten(-1, (self.num_dof, self.num_basis))  # [*batch, D, N]
         pos_basis, vel_basis = self.basis(times)  # [*bt, T, N]
-        basis = torch.stack([pos_basis, vel_basis], dim=-3)  # [*bt, 2, T, N]
-        out = torch.matmul(basis, weights.unsqueeze(-3))  # [*batch, 2, T, D]
-        return out[..., 0, :, :], out[..., 1, :, :]
+        if times.dim() > 1:
+            weights = weights.expand(*torch.broadcast_shapes(weights.shape[:-2], times.shape[:-1]), -1, -1)
+        return apply_basis(pos_basis, vel_basis, weights)
 
     def fit(self, times: torch.Tensor, pos: torch.Tensor, ridge: float = 1e-10) -> torch.Tensor:
         """Ridge least-squares weights that reproduce ``pos`` at ``times`` (imitation learning).
