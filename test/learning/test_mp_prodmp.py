@@ -285,6 +285,7 @@ def _call(mp, **override):
     (dict(times=torch.tensor([0.0, 4.5], dtype=F64)), "times: expected times <= max_time = 4"),
     (dict(times=torch.tensor([-0.1, 0.5], dtype=F64)), "times: expected times >= 0"),
     (dict(init_time=float("nan")), "init_time: expected finite"),
+    (dict(init_time=torch.tensor([0.5, 4.2], dtype=F64)), "init_time: expected times <= max_time"),
     (dict(init_pos=torch.zeros(2, dtype=F64)), r"init_pos: expected shape \[\*batch, 3\]"),
     (dict(init_vel=torch.tensor([0.0, float("inf"), 0.0], dtype=F64)), "init_vel: expected finite"),
     (dict(params=torch.zeros(2, 15, dtype=F64), init_pos=torch.zeros(3, 3, dtype=F64)),

@@ -96,3 +96,11 @@ def test_bad_input_raises_value_error_naming_the_argument(call, message):
     mp = ProMP(2, 4, 1.0)
     with pytest.raises(ValueError, match=message):
         call(mp)
+
+
+def test_huge_finite_params_are_not_mistaken_for_nan():
+    # The finiteness check sums each input first; 1e308 + 1e308 overflows to inf, which must
+    # fall back to an element-wise check instead of raising.
+    mp = ProMP(1, 2, 1.0)
+    pos, _ = mp.trajectory(torch.tensor([1e308, 1e308], dtype=F64), torch.tensor([0.0], dtype=F64))
+    assert pos.shape == (1, 1)

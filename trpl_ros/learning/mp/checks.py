@@ -3,6 +3,8 @@ the shape or range it should have and what it got."""
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 
@@ -28,33 +30,44 @@ def check_last_dim(name: str, value: torch.Tensor, size: int, layout: str) -> No
         raise ValueError(f"{name}: expected shape [*batch, {size}] ({layout}), got {list(value.shape)}")
 
 
-def check_times(
-    times_s: torch.Tensor, max_time_s: float | None, max_time_name: str = "max_time"
+def check_values(
+    finite: dict[str, torch.Tensor],
+    times_s: torch.Tensor,
+    max_time_s: float | None,
+    init_time_s: torch.Tensor | None = None,
 ) -> None:
-    """``times`` must be [T] or [*batch, T], finite, strictly increasing, inside [0, max_time]."""
+    """Finite inputs; ``times`` [T] or [*batch, T] strictly increasing; times and init_time in
+    [0, max_time] (s). One device sync for all of it: the summary statistics go to the host in
+    a single ``tolist``; only when a sum is not finite is the argument itself inspected (a sum
+    can also overflow from huge finite values, which is not an error).
+    """
     if times_s.dim() < 1 or times_s.shape[-1] < 1:
         raise ValueError(f"times: expected shape [T] or [*batch, T] with T >= 1, got {list(times_s.shape)}")
-    check_finite("times", times_s)
-    if times_s.shape[-1] > 1 and not bool((times_s[..., 1:] > times_s[..., :-1]).all()):
+    named = dict(finite, times=times_s)
+    summary = [value.sum() for value in named.values()]
+    summary += [times_s.min(), times_s.max()]
+    if init_time_s is not None:
+        summary += [init_time_s.min(), init_time_s.max()]
+    increasing = (times_s[..., 1:] > times_s[..., :-1]).all()
+    stats = torch.stack([x.to(times_s.dtype) for x in summary] + [increasing.to(times_s.dtype)]).tolist()
+    for (name, value), total in zip(named.items(), stats):
+        if not math.isfinite(total):
+            check_finite(name, value)
+    if stats[-1] != 1.0:
         raise ValueError(
             f"times: expected strictly increasing absolute times in s along the last axis "
             f"(shape {list(times_s.shape)}), got a non-increasing step"
         )
-    check_time_range("times", times_s, max_time_s, max_time_name)
-
-
-def check_time_range(
-    name: str, times_s: torch.Tensor, max_time_s: float | None, max_time_name: str = "max_time"
-) -> None:
-    low = float(times_s.min())
-    if low < 0.0:
-        raise ValueError(f"{name}: expected times >= 0 s, got {low:g} s")
-    if max_time_s is not None:
-        high = float(times_s.max())
-        if high > max_time_s:
+    ranges = [("times", *stats[len(named):len(named) + 2])]
+    if init_time_s is not None:
+        ranges.append(("init_time", *stats[len(named) + 2:len(named) + 4]))
+    for name, low, high in ranges:
+        if low < 0.0:
+            raise ValueError(f"{name}: expected times >= 0 s, got {low:g} s")
+        if max_time_s is not None and high > max_time_s:
             raise ValueError(
-                f"{name}: expected times <= {max_time_name} = {max_time_s:g} s (the tabulated range), "
-                f"got {high:g} s; construct the primitive with a larger {max_time_name}"
+                f"{name}: expected times <= max_time = {max_time_s:g} s (the tabulated range), "
+                f"got {high:g} s; construct the primitive with a larger max_time"
             )
 
 

@@ -33,10 +33,8 @@ from trpl_ros.learning.mp.basis import dmp_centres_and_bandwidths, exponential_p
 from trpl_ros.learning.mp.checks import (
     as_tensor,
     broadcast_batch,
-    check_finite,
     check_last_dim,
-    check_time_range,
-    check_times,
+    check_values,
 )
 from trpl_ros.learning.mp.hermite import hermite_interpolate
 
@@ -310,26 +308,27 @@ class ProDMP:
         params = as_tensor("params", params, dtype, device)
         check_last_dim("params", params, self.num_params,
                        f"num_dof={self.num_dof} x (num_basis={self.num_basis} weights + goal)")
-        check_finite("params", params)
         times = as_tensor("times", times, dtype, device)
-        check_times(times, self.max_time)
         init_time = as_tensor("init_time", init_time, dtype, device)
-        check_finite("init_time", init_time)
-        check_time_range("init_time", init_time, self.max_time)
         init_pos = as_tensor("init_pos", init_pos, dtype, device)
         check_last_dim("init_pos", init_pos, self.num_dof, "rad per joint")
-        check_finite("init_pos", init_pos)
         init_vel = as_tensor("init_vel", init_vel, dtype, device)
         check_last_dim("init_vel", init_vel, self.num_dof, "rad/s per joint")
-        check_finite("init_vel", init_vel)
+        check_values({"params": params, "init_time": init_time, "init_pos": init_pos,
+                      "init_vel": init_vel}, times, self.max_time, init_time)
         broadcast_batch({
             "params": params.shape[:-1], "times": times.shape[:-1], "init_time": init_time.shape,
             "init_pos": init_pos.shape[:-1], "init_vel": init_vel.shape[:-1],
         })
 
         weights_goal = params.unflatten(-1, (self.num_dof, self.num_basis + 1))
-        pos_basis, vel_basis = self.basis(times)  # [*bt, T, K]
-        at_init_pos, at_init_vel = self.basis(init_time)  # [*bi, K]
+        # One basis evaluation for the query times and the condition times together.
+        num_query = times.numel()
+        both_pos, both_vel = self.basis(torch.cat([times.reshape(-1), init_time.reshape(-1)]))
+        pos_basis = both_pos[:num_query].view(*times.shape, -1)  # [*bt, T, K]
+        vel_basis = both_vel[:num_query].view(*times.shape, -1)
+        at_init_pos = both_pos[num_query:].view(*init_time.shape, -1)  # [*bi, K]
+        at_init_vel = both_vel[num_query:].view(*init_time.shape, -1)
         reference = times[..., 0]
         c1, c2 = initial_condition_coefficients(
             self._k, init_time, reference, init_pos, init_vel, at_init_pos, at_init_vel, weights_goal

@@ -21,10 +21,8 @@ from trpl_ros.learning.mp.basis import linear_centres_and_bandwidths, normalized
 from trpl_ros.learning.mp.checks import (
     as_tensor,
     broadcast_batch,
-    check_finite,
     check_last_dim,
-    check_time_range,
-    check_times,
+    check_values,
 )
 
 
@@ -137,20 +135,19 @@ class ProMP:
         params = as_tensor("params", params, dtype, device)
         check_last_dim("params", params, self.num_params,
                        f"num_dof={self.num_dof} x num_basis={self.num_basis} weights")
-        check_finite("params", params)
         times = as_tensor("times", times, dtype, device)
-        check_times(times, None)
+        finite = {"params": params}
         batches = {"params": params.shape[:-1], "times": times.shape[:-1]}
         if init_time is not None:
             init_time = as_tensor("init_time", init_time, dtype, device)
-            check_finite("init_time", init_time)
-            check_time_range("init_time", init_time, None)
+            finite["init_time"] = init_time
             batches["init_time"] = init_time.shape
         for name, value in (("init_pos", init_pos), ("init_vel", init_vel)):
             if value is not None:
                 value = as_tensor(name, value, dtype, device)
                 check_last_dim(name, value, self.num_dof, "per joint")
                 batches[name] = value.shape[:-1]
+        check_values(finite, times, None, init_time)
         broadcast_batch(batches)
 
         weights = params.unflatten(-1, (self.num_dof, self.num_basis))  # [*batch, D, N]
@@ -180,14 +177,13 @@ class ProMP:
         """
         dtype, device = self.dtype, self.device
         times = as_tensor("times", times, dtype, device)
-        check_times(times, None)
         pos = as_tensor("pos", pos, dtype, device)
+        check_values({"pos": pos}, times, None)
         if pos.dim() < 2 or pos.shape[-1] != self.num_dof or pos.shape[-2] != times.shape[-1]:
             raise ValueError(
                 f"pos: expected shape [*batch, T={times.shape[-1]}, num_dof={self.num_dof}], "
                 f"got {list(pos.shape)}"
             )
-        check_finite("pos", pos)
         if not (math.isfinite(ridge) and ridge >= 0.0):
             raise ValueError(f"ridge: expected a finite value >= 0, got {ridge}")
         broadcast_batch({"times": times.shape[:-1], "pos": pos.shape[:-2]})
