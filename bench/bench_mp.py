@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import time
 
 import torch
@@ -24,7 +23,11 @@ NUM_DOF, NUM_BASIS, NUM_TIMES = 7, 4, 100
 
 
 def seconds_per_call(fn, min_time_s: float) -> float:
-    """Median over 5 repeats of the mean time per call, each repeat running >= min_time_s / 5."""
+    """Best of 5 repeats of the mean time per call, each repeat running >= min_time_s / 5.
+
+    The best, not the median: on a shared machine other processes only ever add time, and the
+    floor and the trajectory are then compared under the least disturbed conditions each.
+    """
     fn()
     calls = 1
     while True:
@@ -41,7 +44,7 @@ def seconds_per_call(fn, min_time_s: float) -> float:
         for _ in range(calls):
             fn()
         samples.append((time.perf_counter() - start) / calls)
-    return statistics.median(samples)
+    return min(samples)
 
 
 def bench_prodmp(batch: int, dtype: torch.dtype, min_time_s: float) -> dict:

@@ -298,6 +298,7 @@ class ProDMP:
         -------
         pos, vel : Tensor, shape [*batch, T, num_dof]
             rad and rad/s; differentiable in params, init_pos and init_vel.
+            With times [T] these are views with memory layout [T, *batch, D] (see apply_basis).
 
         Raises
         ------

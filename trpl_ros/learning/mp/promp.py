@@ -130,6 +130,7 @@ class ProMP:
         -------
         pos, vel : Tensor, shape [*batch, T, num_dof]
             rad and rad/s; differentiable in params.
+            With times [T] these are views with memory layout [T, *batch, D] (see apply_basis).
         """
         dtype, device = self.dtype, self.device
         params = as_tensor("params", params, dtype, device)
