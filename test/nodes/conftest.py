@@ -1,0 +1,79 @@
+"""Fixtures of the node tests: an in-process rclpy probe that publishes, records and calls services."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from trpl_ros.nodes.contract import endpoint
+
+
+class Probe:
+    """One rclpy node in the test process. ``record(name)`` keeps every message of a topic."""
+
+    def __init__(self, namespace: str = ""):
+        import rclpy
+        from rclpy.node import Node
+
+        self._rclpy = rclpy
+        self.node = Node("test_probe", namespace=namespace or None)
+        self.got: dict[str, list] = {}
+        self._pubs = {}
+
+    def record(self, name: str, qos=None):
+        ep = endpoint(name)
+        self.got.setdefault(name, [])
+        self.node.create_subscription(ep.msg_class(), name, self.got[name].append, qos or ep.qos.profile())
+        return self.got[name]
+
+    def publish(self, name: str, msg) -> None:
+        if name not in self._pubs:
+            ep = endpoint(name)
+            self._pubs[name] = self.node.create_publisher(ep.msg_class(), name, ep.qos.profile())
+        self._pubs[name].publish(msg)
+
+    def spin_until(self, predicate, timeout_s: float, step_s: float = 0.01) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self._rclpy.spin_once(self.node, timeout_sec=step_s)
+        return predicate()
+
+    def spin_for(self, duration_s: float) -> None:
+        self.spin_until(lambda: False, duration_s)
+
+    def call(self, name: str, request, timeout_s: float = 10.0, srv_type=None):
+        """Call a service (contract name, or any name with ``srv_type``) and return the response."""
+        srv_type = srv_type or endpoint(name).msg_class()
+        cli = self.node.create_client(srv_type, name)
+        assert cli.wait_for_service(timeout_sec=timeout_s), f"service {name} not available"
+        future = cli.call_async(request)
+        assert self.spin_until(future.done, timeout_s), f"service {name}: no response in {timeout_s} s"
+        self.node.destroy_client(cli)
+        return future.result()
+
+    def wait_matched(self, name: str, timeout_s: float = 15.0) -> None:
+        """Wait until a publisher created by ``publish(name, ...)`` has a subscriber."""
+        pub = self._pubs[name]
+        assert self.spin_until(lambda: pub.get_subscription_count() > 0, timeout_s), f"{name}: no subscriber"
+
+
+@pytest.fixture
+def probe(ros_env):
+    import rclpy
+
+    rclpy.init()
+    made: list[Probe] = []
+
+    def _make(namespace: str = "") -> Probe:
+        made.append(Probe(namespace))
+        return made[-1]
+
+    try:
+        yield _make
+    finally:
+        for p in made:
+            p.node.destroy_node()
+        rclpy.shutdown()

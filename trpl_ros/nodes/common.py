@@ -1,0 +1,80 @@
+"""What every node shares: publishers/subscriptions from the contract, parameters, the main loop."""
+
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from trpl_ros.nodes.contract import endpoint
+
+
+def publisher(node: Node, name: str):
+    """A publisher for contract endpoint ``name`` (relative, so the node's namespace applies)."""
+    ep = endpoint(name)
+    return node.create_publisher(ep.msg_class(), ep.name, ep.qos.profile())
+
+
+def subscription(node: Node, name: str, callback):
+    ep = endpoint(name)
+    return node.create_subscription(ep.msg_class(), ep.name, callback, ep.qos.profile())
+
+
+def service(node: Node, name: str, callback):
+    ep = endpoint(name)
+    return node.create_service(ep.msg_class(), ep.name, callback)
+
+
+def client(node: Node, name: str):
+    ep = endpoint(name)
+    return node.create_client(ep.msg_class(), ep.name)
+
+
+def params(node: Node, defaults: dict) -> dict:
+    """Declare every parameter of ``defaults`` (overridable from YAML / --ros-args) and read it back."""
+    out = {}
+    for key, value in defaults.items():
+        if isinstance(value, list) and not value:
+            # An empty list has no element type; these parameters are float arrays.
+            desc = ParameterDescriptor(type=ParameterType.PARAMETER_DOUBLE_ARRAY)
+            value = node.declare_parameter(key, Parameter.Type.DOUBLE_ARRAY, desc).value
+            out[key] = list(value) if value is not None else []
+        else:
+            out[key] = node.declare_parameter(key, value).value
+    return out
+
+
+def make_executor(kind: str):
+    """``events`` (rclpy.experimental.EventsExecutor: fewer Python hops per message) or ``single``."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    if kind == "single":
+        return rclpy.executors.SingleThreadedExecutor()
+    raise ValueError(f"executor: expected 'events' or 'single', got {kind!r}")
+
+
+def run(node_class, args=None) -> int:
+    """Init rclpy, build the node, spin until Ctrl-C / shutdown, clean up; returns the exit code."""
+    rclpy.init(args=sys.argv if args is None else args)
+    node = None
+    try:
+        node = node_class()
+        executor = make_executor(node.executor_kind)
+        executor.add_node(node)
+        node.get_logger().info(f"{node.get_name()} ready")
+        executor.spin()
+    except KeyboardInterrupt:
+        pass
+    except rclpy.executors.ExternalShutdownException:
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

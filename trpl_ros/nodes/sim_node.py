@@ -1,0 +1,303 @@
+"""sim_node: the MuJoCo Panda scene of a task (``trpl_ros.sim.simulator.PandaSim``) on topics.
+
+Lockstep (``mode: lockstep``, deterministic): the node publishes task/observation, /clock and
+joint_states at t_k, then steps only when the joint_commands message stamped t_k of the same
+episode arrives; after the step it publishes task/reward of step k and the state at t_{k+1}.
+When the episode ends (terminated / truncated / diverged) it goes idle until ``sim/reset``.
+A state that nobody answers within ``resend_after_s`` is published again (a subscriber that
+was not yet matched, a lost message); answers are pure functions of the state, so a duplicate
+answer changes nothing.
+
+Realtime (``mode: realtime``): a wall-clock timer steps every control period with the latest
+command (joint_commands or effort_controller/commands). When the latest command answers a state
+older than ``watchdog_s`` the node applies the safe hold, gravity compensation plus damping
+(tau = g(q) - hold_kd * qd), and says so once; it says once again when commands resume.
+Episodes restart by themselves at their end.
+
+Either mode: a diverging simulation (NaN/inf or a MuJoCo warning) is reported, the episode ends
+with ``diverged = 1`` on task/reward, and the physics is reset to the episode's start.
+Services: sim/reset (context from the parameter ``reset_context``), sim/pause, sim/step.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from trpl_ros.control import PDGravityController
+from trpl_ros.nodes import common, convert
+from trpl_ros.nodes.contract import joint_names
+from trpl_ros.sim.robot import load_models
+from trpl_ros.sim.simulator import PandaSim
+from trpl_ros.sim.tasks import make_task
+
+DEFAULTS = {
+    "task": "reach_dense",
+    "task_overrides": "{}",     # JSON object passed to make_task(name, **overrides)
+    "seed": 0,                  # seeds the sim's context sampling
+    "mode": "lockstep",         # lockstep | realtime
+    "auto_start": True,         # start episode 0 at startup (else wait for sim/reset)
+    "reset_context": [],  # context for the next sim/reset; empty = sample from the task
+    "resend_after_s": 0.5,      # lockstep: publish an unanswered state again after this wall time
+    "realtime_factor": 1.0,     # realtime: sim seconds per wall second
+    "watchdog_s": 0.02,         # realtime: command older than this (sim time) -> safe hold
+    "hold_kd": 5.0,             # safe-hold damping, N m s/rad
+    "executor": "single",
+}
+
+
+class SimNode(Node):
+    def __init__(self):
+        super().__init__("sim_node")
+        self.p = common.params(self, DEFAULTS)
+        self.executor_kind = self.p["executor"]
+        if self.p["mode"] not in ("lockstep", "realtime"):
+            raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {self.p['mode']!r}")
+        self.lockstep = self.p["mode"] == "lockstep"
+        self.names = joint_names()
+        overrides = json.loads(self.p["task_overrides"])
+        self.task = make_task(self.p["task"], **overrides)
+        self.sim = PandaSim(self.task, seed=int(self.p["seed"]))
+        self.rng = np.random.default_rng(int(self.p["seed"]))
+        self.dt_ns = int(self.task.control_dt_ns)
+        _, pin_model = load_models("arm")
+        kd = float(self.p["hold_kd"])
+        self.safe_hold = PDGravityController(pin_model, np.zeros(7), np.full(7, kd))
+        self.warn = convert.ThrottledLog(self.get_logger().warning)
+
+        self.episode = -1
+        self.active = False          # an episode is running (lockstep: states are being answered)
+        self.paused = False
+        self.held: np.ndarray | None = None  # lockstep: a command that arrived while paused
+        self.last_tau = np.zeros(7)
+        self.cmd_tau: np.ndarray | None = None    # realtime: latest command (N m)
+        self.cmd_answers_ns = -1                   # realtime: the state time it answers
+        self.cmd_episode = -1
+        self.stale = False
+        self.published_at = 0.0
+        self.context = None
+        self.episode_return = 0.0
+        self.cmd_order = convert.StampOrder()
+        self.stats = {"steps": 0, "resent": 0, "safe_hold_steps": 0, "diverged": 0}
+
+        self.pub_clock = common.publisher(self, "clock")
+        self.pub_state = common.publisher(self, "joint_states")
+        self.pub_obs = common.publisher(self, "task/observation")
+        self.pub_rew = common.publisher(self, "task/reward")
+        common.subscription(self, "joint_commands", self.on_command)
+        common.subscription(self, "effort_controller/commands", self.on_effort_array)
+        common.service(self, "sim/reset", self.on_reset)
+        common.service(self, "sim/pause", self.on_pause)
+        common.service(self, "sim/step", self.on_step)
+        self.add_on_set_parameters_callback(self._check_params)
+
+        if self.lockstep:
+            self.create_timer(max(0.05, self.p["resend_after_s"] / 2), self._resend)
+        else:
+            period = self.task.control_dt_s / float(self.p["realtime_factor"])
+            self.create_timer(period, self._tick)
+        if self.p["auto_start"]:
+            self._new_episode(None)
+
+    def close(self) -> None:
+        self.get_logger().info(f"sim_node stats: {json.dumps(self.stats)}")
+
+    # ---- episodes ------------------------------------------------------------------------
+
+    def _check_params(self, params) -> SetParametersResult:
+        for prm in params:
+            if prm.name == "reset_context":
+                ctx = np.asarray(prm.value if prm.value is not None else [], dtype=float)
+                if ctx.size and not np.all(np.isfinite(ctx)):
+                    return SetParametersResult(successful=False, reason="reset_context: NaN/inf")
+        return SetParametersResult(successful=True)
+
+    def _new_episode(self, context) -> None:
+        self.sim.reset(context=context, rng=self.rng)  # raises ValueError on a bad context first
+        self.episode += 1
+        self.context = context
+        self.cmd_order.reset()
+        self.active = True
+        self.held = None
+        self.last_tau = np.zeros(7)
+        self.episode_return = 0.0
+        self.cmd_tau, self.cmd_answers_ns = None, -1
+        self._publish_state()
+
+    def on_reset(self, request, response):
+        ctx = list(self.get_parameter("reset_context").value or [])
+        context = np.asarray(ctx, dtype=float) if ctx else None
+        was = (self.episode, self.sim.step_index, self.episode_return, self.active)
+        try:
+            self._new_episode(context)
+        except ValueError as err:
+            response.success = False
+            response.message = f"sim/reset: rejected reset_context {ctx}: {err}; episode not reset"
+            self.warn("sim/reset", response.message)
+            return response
+        if was[3]:
+            self.get_logger().info(f"sim/reset: episode {was[0]} cut at step {was[1]} (return so far "
+                                   f"{was[2]:.6g}); episode {self.episode} started")
+        response.success = True
+        response.message = convert.episode_tag(self.episode)
+        return response
+
+    def on_pause(self, request, response):
+        self.paused = bool(request.data)
+        response.success = True
+        response.message = "paused" if self.paused else "running"
+        if not self.paused and self.held is not None:
+            tau, self.held = self.held, None
+            self._advance(tau)
+        return response
+
+    def on_step(self, request, response):
+        if not self.paused or not self.active:
+            response.success = False
+            response.message = "sim/step: only while paused during an episode; nothing done"
+            return response
+        if self.lockstep:
+            if self.held is None:
+                response.success = False
+                response.message = "sim/step: no command for the current state yet; nothing done"
+                return response
+            tau, self.held = self.held, None
+        else:
+            tau = self._realtime_torque()
+        k = self.sim.step_index
+        self._advance(tau)
+        response.success = True
+        response.message = f"{convert.episode_tag(self.episode)}/step:{k}"
+        return response
+
+    # ---- commands ------------------------------------------------------------------------
+
+    def on_command(self, msg) -> None:
+        action = "command ignored"
+        try:
+            c = convert.read_joint_state(msg, "joint_commands", self.names, fields=("effort",), action=action)
+        except convert.Rejected as err:
+            self.warn("joint_commands", str(err))
+            return
+        t_k = self.sim.step_index * self.dt_ns
+        if c.episode != self.episode or not self.active:
+            # Answers to an earlier episode arrive after a reset: expected, not worth a line each.
+            self.warn("joint_commands_episode", f"joint_commands: answer for episode {c.episode} while "
+                      f"episode {self.episode} is {'running' if self.active else 'over'}; {action}")
+            return
+        if self.lockstep:
+            if c.stamp_ns == t_k - self.dt_ns and self.sim.step_index > 0:
+                return  # a duplicate answer to a resent state that was already stepped
+            if c.stamp_ns != t_k:
+                self.warn("joint_commands_stamp", f"joint_commands: stamp {c.stamp_ns} ns does not answer "
+                          f"the current state at {t_k} ns (episode {self.episode}); {action}")
+                return
+            if self.paused:
+                self.held = c.effort
+                return
+            self._advance(c.effort)
+        else:
+            try:
+                self.cmd_order.check(c.episode, c.stamp_ns, "joint_commands", action, allow_equal=True)
+            except convert.Rejected as err:
+                self.warn("joint_commands_stamp", str(err))
+                return
+            self.cmd_tau, self.cmd_answers_ns = c.effort, c.stamp_ns
+
+    def on_effort_array(self, msg) -> None:
+        action = "command ignored"
+        try:
+            tau = convert.read_effort_array(msg, "effort_controller/commands", self.names, action)
+        except convert.Rejected as err:
+            self.warn("effort_controller/commands", str(err))
+            return
+        if self.lockstep:
+            self.warn("effort_lockstep", "effort_controller/commands: carries no stamp, so it cannot "
+                      "answer a state in lockstep; use joint_commands or mode:=realtime; command ignored")
+            return
+        self.cmd_tau, self.cmd_answers_ns = tau, self.sim.step_index * self.dt_ns
+
+    # ---- stepping ------------------------------------------------------------------------
+
+    def _realtime_torque(self) -> np.ndarray:
+        t_k = self.sim.step_index * self.dt_ns
+        age_s = (t_k - self.cmd_answers_ns) * 1e-9
+        if self.cmd_tau is None or age_s > self.p["watchdog_s"]:
+            if not self.stale:
+                self.stale = True
+                what = "no command yet" if self.cmd_tau is None else f"last command {age_s * 1e3:.1f} ms old"
+                self.get_logger().warning(
+                    f"watchdog: {what} (limit {self.p['watchdog_s'] * 1e3:.1f} ms); safe hold: gravity "
+                    f"compensation + damping {self.p['hold_kd']} N m s/rad until commands resume")
+            self.stats["safe_hold_steps"] += 1
+            q, qd = self.sim.state()
+            return self.safe_hold.torque(q, qd, q, np.zeros(7))
+        if self.stale:
+            self.stale = False
+            self.get_logger().info(f"watchdog: commands resumed (age {age_s * 1e3:.1f} ms); safe hold off")
+        return self.cmd_tau
+
+    def _tick(self) -> None:
+        if self.paused:
+            return
+        if not self.active:
+            self._new_episode(None)
+            return
+        self._advance(self._realtime_torque())
+
+    def _advance(self, tau: np.ndarray) -> None:
+        k = self.sim.step_index
+        out = self.sim.step(tau)
+        self.stats["steps"] += 1
+        self.last_tau = np.asarray(tau, dtype=float)
+        self.episode_return += float(out.reward)
+        info = out.info
+        diverged = bool(info.get("diverged", False))
+        done = bool(out.terminated or out.truncated or diverged)
+        flags = [k, out.reward, float(out.terminated), float(out.truncated),
+                 float(bool(info.get("success", False))), float(diverged)]
+        self.pub_rew.publish(convert.make_tagged_array(f"{convert.episode_tag(self.episode)}/step:{k}", flags))
+        if diverged:
+            self.stats["diverged"] += 1
+            self.get_logger().error(
+                f"sim diverged in episode {self.episode} at step {k} ({info.get('diverged_reason', 'NaN/inf or MuJoCo warning')}); "
+                "episode ended with diverged = 1, physics reset to the episode start")
+            self.sim.reset(context=self.context, rng=self.rng)
+        if done:
+            self.active = False
+            self.get_logger().info(
+                f"episode {self.episode} over after {k + 1} steps: return {self.episode_return:.6g}"
+                f"{', diverged' if diverged else ''}")
+            return
+        self._publish_state()
+
+    def _publish_state(self) -> None:
+        k = self.sim.step_index
+        t_ns = k * self.dt_ns
+        q, qd = self.sim.state()
+        label = f"{convert.episode_tag(self.episode)}/step:{k}"
+        obs = np.asarray(self.sim.observation(), dtype=float).ravel()
+        ctx = np.asarray(self.sim.context_observation(), dtype=float).ravel()
+        self.pub_obs.publish(convert.make_tagged_array(label, np.concatenate([[k, obs.size], obs, ctx])))
+        self.pub_clock.publish(Clock(clock=convert.ns_to_stamp(t_ns)))
+        self.pub_state.publish(convert.make_joint_state(t_ns, self.episode, self.names, q, qd, self.last_tau))
+        self.published_at = time.monotonic()
+
+    def _resend(self) -> None:
+        if (self.active and not self.paused and self.held is None
+                and time.monotonic() - self.published_at > self.p["resend_after_s"]):
+            self.stats["resent"] += 1
+            self._publish_state()
+
+
+def main(args=None) -> int:
+    return common.run(SimNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
