@@ -70,9 +70,10 @@ def _policy_for(task, mp, episodes):
 
 
 def episodes_per_s(pool, mp, episodes: int, repeats: int, clock) -> float:
-    """Best episodes per second of ``clock`` over ``repeats`` batches, after a warm-up batch."""
+    """Best episodes per second of ``clock`` over ``repeats`` batches, after a warm-up batch
+    of the same size (which also builds the workers' simulations)."""
     policy = _policy_for(pool.task, mp, episodes)
-    pool.run(policy, mp, min(episodes, 8), seed=0)
+    pool.run(policy, mp, episodes, seed=0)
     best = 0.0
     for r in range(repeats):
         start = clock()

@@ -99,6 +99,10 @@ class PandaSim:
             self._box_qpos = int(joint.qposadr[0])
             self._box_qvel = int(joint.dofadr[0])
         self._start_q = task.start_q(self.pin_model)
+        ctrlrange = self.model.actuator_ctrlrange[:7]
+        if not (np.array_equal(ctrlrange[:, 1], robot.TAU_MAX) and np.array_equal(ctrlrange[:, 0], -robot.TAU_MAX)
+                and self.model.actuator_ctrllimited[:7].all()):
+            raise ValueError(f"models: expected actuators limited to +-TAU_MAX, got ctrlrange {ctrlrange.tolist()}")
         # Views into MjData (its buffers never move), so logging a step does no slicing.
         data = self.data
         self._view_q, self._view_qd = data.qpos[:7], data.qvel[:7]
@@ -113,6 +117,12 @@ class PandaSim:
         self._q = np.zeros((horizon + 1, 7))
         self._qd = np.zeros((horizon + 1, 7))
         self._tau = np.zeros((horizon + 1, 7))
+        # Per step: the torque requested (MuJoCo clamps it to ctrlrange = TAU_MAX) and g(q)
+        # at the step's start; tau[j] = clip(ctrl[j]) - gravity[j] is filled in lazily, a
+        # segment at a time (the same elementwise floats as per step, fewer calls).
+        self._ctrl = np.zeros((horizon + 1, 7))
+        self._gravity = np.zeros((horizon + 1, 7))
+        self._tau_ready = 0
         self._tip = np.zeros((horizon + 1, 3))
         self._rot = np.zeros((horizon + 1, 3, 3))
         self._box_pos = np.zeros((horizon + 1, 3))
@@ -157,12 +167,14 @@ class PandaSim:
             data.qpos[self._box_qpos + 3:self._box_qpos + 7] = quat
         self._step_index = 0
         self._scored = 0
+        self._tau_ready = 0
         self._diverged = False
         self._current_goal_step = -1
         self._switching = len(self._schedule.switch_steps) > 1
         self._show_goal(0)
         mujoco.mj_forward(model, data)
-        self._record(0, np.zeros(7))
+        self._tau[0] = 0.0
+        self._record(0)
         return self.observation()
 
     @property
@@ -196,6 +208,7 @@ class PandaSim:
     def readings(self, step_index: int | None = None) -> Readings:
         """The logged state at ``t_step_index`` (default: the current step)."""
         k = self._step_index if step_index is None else step_index
+        self._fill_policy_torques()
         return Readings(
             self._q[k], self._qd[k], self._tau[k], self._tip[k], self._rot[k],
             self._box_pos[k] if self._has_box else None, self._box_quat[k] if self._has_box else None,
@@ -232,7 +245,7 @@ class PandaSim:
         terminated = self._diverged
         truncated = not terminated and self._step_index >= self.task.horizon
         info = {
-            "tau_policy": self._tau[k + 1].copy(),
+            "tau_policy": self.readings(k + 1).tau_policy.copy(),
             "diverged": self._diverged,
             "reward_terms": {name: float(value[0]) for name, value in terms.items()},
         }
@@ -262,16 +275,16 @@ class PandaSim:
             )
         k = self._step_index
         model, data = self.model, self.data
-        tau = np.minimum(np.maximum(tau_total, -robot.TAU_MAX), robot.TAU_MAX)
-        gravity = pinocchio.computeGeneralizedGravity(self.pin_model, self._pin_data, self._q[k])
-        self._view_ctrl[:] = tau
+        self._view_ctrl[:] = tau_total  # clamped to TAU_MAX by MuJoCo (checked in __init__)
+        self._ctrl[k + 1] = tau_total
+        self._gravity[k + 1] = pinocchio.computeGeneralizedGravity(self.pin_model, self._pin_data, self._q[k])
         mujoco.mj_step(model, data, self._substeps)
         # mj_step leaves positions-dependent quantities (site poses) at the pre-step state.
         mujoco.mj_kinematics(model, data)
         self._step_index = k + 1
         if self._switching:
             self._show_goal(k + 1)
-        self._record(k + 1, tau - gravity)
+        self._record(k + 1)
         # MuJoCo checks positions, velocities, accelerations and controls inside mj_step; the
         # velocity check here catches a state that went bad in the last physics step.
         warnings = data.warning.number
@@ -298,6 +311,7 @@ class PandaSim:
             )
         steps = np.arange(start, stop)
         rows = slice(start + 1, stop + 1)
+        self._fill_policy_torques()
         readings = Readings(
             self._q[rows], self._qd[rows], self._tau[rows], self._tip[rows], self._rot[rows],
             self._box_pos[rows] if self._has_box else None, self._box_quat[rows] if self._has_box else None,
@@ -314,7 +328,7 @@ class PandaSim:
     def episode_metrics(self) -> EpisodeMetrics:
         """Return, energy, final errors and success of the episode so far (scored steps)."""
         k = self._step_index
-        readings = self.readings(k)
+        readings = self.readings(k)  # also fills the policy torques
         goal = self._schedule.at(max(k - 1, 0))
         pos_err, rot_err = self.task.final_errors(readings, goal)
         full = k >= self.task.horizon and not self._diverged
@@ -330,10 +344,15 @@ class PandaSim:
 
     # -- internals -------------------------------------------------------------------------------
 
-    def _record(self, row: int, tau_policy: np.ndarray) -> None:
+    def _fill_policy_torques(self) -> None:
+        """tau[j] = clip(ctrl[j], -TAU_MAX, TAU_MAX) - g[j] for the steps executed since last time."""
+        rows = slice(self._tau_ready + 1, self._step_index + 1)
+        self._tau[rows] = np.minimum(np.maximum(self._ctrl[rows], -robot.TAU_MAX), robot.TAU_MAX) - self._gravity[rows]
+        self._tau_ready = self._step_index
+
+    def _record(self, row: int) -> None:
         self._q[row] = self._view_q
         self._qd[row] = self._view_qd
-        self._tau[row] = tau_policy
         self._tip[row] = self._view_tip
         self._rot[row] = self._view_rot
         if self._has_box:
