@@ -187,7 +187,15 @@ class RolloutPool:
             self._connections[worker].send((method, args))
         answers = []
         for worker, _, _ in requests:
-            status, value = self._connections[worker].recv()
+            try:
+                status, value = self._connections[worker].recv()
+            except (EOFError, ConnectionError) as error:
+                process = self._processes[worker]
+                process.join(timeout=1)
+                raise RuntimeError(
+                    f"rollout worker {worker} died (exit code {process.exitcode}); its stderr above "
+                    f"says why (often an import error in the worker or in the parent's __main__)"
+                ) from error
             if status != "ok":
                 raise RuntimeError(f"rollout worker {worker} failed:\n{value}")
             answers.append(value)
