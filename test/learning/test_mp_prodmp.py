@@ -83,14 +83,17 @@ def test_matches_rk4_integration_of_the_dmp_ode(tau, alpha, alpha_phase, factor,
                                   t_b, t_end, tau, alpha, alpha_phase, factor)
     # Every 37th RK4 step: 3.7 ms apart, so most query times fall between grid nodes.
     pick = np.arange(0, len(times), 37)
-    pos, vel = mp.trajectory(torch.tensor(params.reshape(-1)), torch.tensor(times[pick]),
-                             t_b, torch.tensor(y0), torch.tensor(v0))
     # RK4 global error ~ (k dt)^4 ~ 1e-11 and Hermite error ~ (dt/16)^4 |Phi''''| / 384 ~ 1e-12 here;
     # 1e-8 of the motion's size leaves margin and is far inside the 1e-6 the issue asks for.
     scale_pos = 1.0 + np.abs(y_ref).max()
     scale_vel = 1.0 + np.abs(v_ref).max()
-    assert np.abs(pos.numpy() - y_ref[pick]).max() <= 1e-8 * scale_pos
-    assert np.abs(vel.numpy() - v_ref[pick]).max() <= 1e-8 * scale_vel
+    query = torch.tensor(times[pick])
+    # times [T] with one t_b takes the folded-basis path, times [1, T] the per-element c1, c2 path.
+    for times_arg in (query, query.unsqueeze(0)):
+        pos, vel = mp.trajectory(torch.tensor(params.reshape(-1)), times_arg,
+                                 t_b, torch.tensor(y0), torch.tensor(v0))
+        assert np.abs(pos.reshape(-1, num_dof).numpy() - y_ref[pick]).max() <= 1e-8 * scale_pos
+        assert np.abs(vel.reshape(-1, num_dof).numpy() - v_ref[pick]).max() <= 1e-8 * scale_vel
 
 
 def test_zero_weights_follow_the_critically_damped_closed_form_to_the_goal():
@@ -224,10 +227,14 @@ def test_gradcheck_through_trajectory():
     times = torch.linspace(0.3, 1.4, 6, dtype=F64)
     init_time = torch.tensor([0.3, 0.55], dtype=F64)
 
-    def run(p, y, v):
+    def per_batch(p, y, v):
         return mp.trajectory(p, times, init_time, y, v)
 
-    assert torch.autograd.gradcheck(run, (params, init_pos, init_vel))
+    def shared(p, y, v):  # one t_b: the folded-basis path
+        return mp.trajectory(p, times, 0.55, y, v)
+
+    assert torch.autograd.gradcheck(per_batch, (params, init_pos, init_vel))
+    assert torch.autograd.gradcheck(shared, (params, init_pos, init_vel))
 
 
 def test_leading_batch_dims_broadcast_like_separate_calls():

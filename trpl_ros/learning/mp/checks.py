@@ -35,9 +35,10 @@ def check_values(
     times_s: torch.Tensor,
     max_time_s: float | None,
     init_time_s: torch.Tensor | None = None,
-) -> None:
+) -> dict[str, tuple[float, float]]:
     """Finite inputs; ``times`` [T] or [*batch, T] strictly increasing; times and init_time in
-    [0, max_time] (s). One device sync for all of it: the summary statistics go to the host in
+    [0, max_time] (s). Returns the (min, max) of ``times`` and ``init_time`` (key names as
+    the arguments), which callers use to pick a code path. One device sync for all of it: the summary statistics go to the host in
     a single ``tolist``; only when a sum is not finite is the argument itself inspected (a sum
     can also overflow from huge finite values, which is not an error).
     """
@@ -69,6 +70,7 @@ def check_values(
                 f"{name}: expected times <= max_time = {max_time_s:g} s (the tabulated range), "
                 f"got {high:g} s; construct the primitive with a larger max_time"
             )
+    return {name: (low, high) for name, low, high in ranges}
 
 
 def broadcast_batch(shapes: dict[str, tuple[int, ...]]) -> torch.Size:

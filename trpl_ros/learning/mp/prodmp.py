@@ -36,7 +36,7 @@ from trpl_ros.learning.mp.checks import (
     check_last_dim,
     check_values,
 )
-from trpl_ros.learning.mp.hermite import hermite_interpolate
+from trpl_ros.learning.mp.hermite import evaluate_hermite, hermite_coefficients
 
 # Grid points per control period dt; with cubic Hermite interpolation the basis error is
 # ~ (dt / 16)^4 / 384 * max|Phi''''|, far below the 1e-6 the tests ask of float64.
@@ -99,16 +99,16 @@ def tabulate_weight_basis(
     return position, velocity, acceleration
 
 
-def goal_basis(times_s: torch.Tensor, k: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Goal column y2 q2 - y1 q1 of (B.6, B.9) and its time derivative, in closed form.
+def goal_basis(times_s: torch.Tensor, k: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Goal column y2 q2 - y1 q1 of (B.6, B.9) and its 1st/2nd time derivatives, closed form.
 
     Returns
     -------
-    position, velocity : Tensor, shape like ``times_s``
-        1 - (1 + k t) exp(-k t) and k^2 t exp(-k t).
+    position, velocity, acceleration : Tensor, shape like ``times_s``
+        1 - (1 + k t) exp(-k t), k^2 t exp(-k t) and k^2 (1 - k t) exp(-k t).
     """
     decay = torch.exp(-k * times_s)
-    return 1.0 - (1.0 + k * times_s) * decay, k * k * times_s * decay
+    return 1.0 - (1.0 + k * times_s) * decay, k * k * times_s * decay, k * k * (1.0 - k * times_s) * decay
 
 
 def initial_condition_coefficients(
@@ -154,6 +154,25 @@ def initial_condition_coefficients(
     slope = dv + k * dy
     growth = torch.exp(k * delay)
     return growth * (dy - slope * delay), growth * slope
+
+
+def state_response(k: float, times_s: torch.Tensor, init_time_s: float) -> tuple[torch.Tensor, ...]:
+    """Homogeneous response to a unit position / velocity offset at t_b (B.11 rewritten).
+
+    With tau_b = t - t_b the homogeneous part of (B.10) that meets y(t_b) = y_b, y'(t_b) = y_b' is
+    h1(t) dy + h2(t) dv (dy, dv as in ``initial_condition_coefficients``), where
+
+        h1 = (1 + k tau_b) exp(-k tau_b),   h2 = tau_b exp(-k tau_b),
+        h1' = -k^2 tau_b exp(-k tau_b),     h2' = (1 - k tau_b) exp(-k tau_b).
+
+    Returns
+    -------
+    h1, h2, dh1, dh2 : Tensor, shape like ``times_s``
+    """
+    delay = times_s - init_time_s
+    decay = torch.exp(-k * delay)
+    h2 = delay * decay
+    return decay + k * h2, h2, -k * k * h2, decay - k * h2
 
 
 class ProDMP:
@@ -240,10 +259,14 @@ class ProDMP:
             goal_scale_total /= float(goal_basis(torch.tensor(self.tau, dtype=torch.float64), self._k)[0])
         self.weight_column_scale = weight_scale
         self.goal_column_scale = goal_scale_total
+        # The goal column is tabulated too (its closed form makes the nodes exact): a query is
+        # then one interpolation of all 2 (N + 1) position and velocity columns.
+        node_times = torch.arange(num_nodes, dtype=torch.float64) * self.spacing_s
+        goal = [goal_scale_total * column.unsqueeze(-1) for column in goal_basis(node_times, self._k)]
         scale = weight_scale.unsqueeze(0)
-        # Interpolating [pos, vel] with derivatives [vel, acc] gives both bases in one pass.
-        self._values = torch.cat([position * scale, velocity * scale], -1).to(dtype=dtype, device=self.device)
-        self._derivatives = torch.cat([velocity * scale, acceleration * scale], -1).to(
+        values = torch.cat([position * scale, goal[0], velocity * scale, goal[1]], -1)
+        derivatives = torch.cat([velocity * scale, goal[1], acceleration * scale, goal[2]], -1)
+        self._coefficients = hermite_coefficients(values, derivatives, self.spacing_s).to(
             dtype=dtype, device=self.device
         )
 
@@ -265,12 +288,8 @@ class ProDMP:
         pos_basis, vel_basis : Tensor, shape [*any, num_basis + 1]
             Units 1 and 1/s per unit parameter.
         """
-        weights = hermite_interpolate(times, self.spacing_s, self._values, self._derivatives)
-        goal_pos, goal_vel = goal_basis(times, self._k)
-        n = self.num_basis
-        pos = torch.cat([weights[..., :n], (self.goal_column_scale * goal_pos).unsqueeze(-1)], -1)
-        vel = torch.cat([weights[..., n:], (self.goal_column_scale * goal_vel).unsqueeze(-1)], -1)
-        return pos, vel
+        both = evaluate_hermite(times, self.spacing_s, self._coefficients)
+        return both[..., : self.num_basis + 1], both[..., self.num_basis + 1 :]
 
     def trajectory(
         self,
@@ -315,14 +334,56 @@ class ProDMP:
         check_last_dim("init_pos", init_pos, self.num_dof, "rad per joint")
         init_vel = as_tensor("init_vel", init_vel, dtype, device)
         check_last_dim("init_vel", init_vel, self.num_dof, "rad/s per joint")
-        check_values({"params": params, "init_time": init_time, "init_pos": init_pos,
-                      "init_vel": init_vel}, times, self.max_time, init_time)
+        ranges = check_values({"params": params, "init_time": init_time, "init_pos": init_pos,
+                               "init_vel": init_vel}, times, self.max_time, init_time)
         broadcast_batch({
             "params": params.shape[:-1], "times": times.shape[:-1], "init_time": init_time.shape,
             "init_pos": init_pos.shape[:-1], "init_vel": init_vel.shape[:-1],
         })
-
         weights_goal = params.unflatten(-1, (self.num_dof, self.num_basis + 1))
+        first_init, last_init = ranges["init_time"]
+        if times.dim() == 1 and first_init == last_init:
+            return self._shared_start(weights_goal, times, first_init, init_pos, init_vel)
+        return self._per_batch_start(weights_goal, times, init_time, init_pos, init_vel)
+
+    def _shared_start(
+        self,
+        weights_goal: torch.Tensor,
+        times: torch.Tensor,
+        init_time_s: float,
+        init_pos: torch.Tensor,
+        init_vel: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One t_b and one time vector for the whole batch (rollouts, one replanning step).
+
+        The condition then folds into the basis, batch-independent:
+        y(t) = [Phi(t) - h1(t) Phi_b - h2(t) Phi_b'] w_g + h1(t) y_b + h2(t) y_b',
+        so the whole batch is one matrix product with coefficients [w_g, y_b, y_b'].
+        """
+        num_query = times.shape[0]
+        at_init = torch.full((1,), init_time_s, dtype=times.dtype, device=times.device)
+        pos_basis, vel_basis = self.basis(torch.cat([times, at_init]))
+        h1, h2, dh1, dh2 = (h.unsqueeze(-1) for h in state_response(self._k, times, init_time_s))
+        at_pos, at_vel = pos_basis[num_query:], vel_basis[num_query:]  # [1, K]
+        pos_basis, vel_basis = pos_basis[:num_query], vel_basis[:num_query]
+        pos_full = torch.cat([pos_basis - h1 * at_pos - h2 * at_vel, h1, h2], -1)  # [T, K+2]
+        vel_full = torch.cat([vel_basis - dh1 * at_pos - dh2 * at_vel, dh1, dh2], -1)
+        batch = torch.broadcast_shapes(weights_goal.shape[:-2], init_pos.shape[:-1], init_vel.shape[:-1])
+        coefficients = torch.cat([
+            weights_goal.expand(*batch, -1, -1), init_pos.unsqueeze(-1).expand(*batch, -1, -1),
+            init_vel.unsqueeze(-1).expand(*batch, -1, -1),
+        ], -1)  # [*batch, D, K+2]
+        return apply_basis(pos_full, vel_full, coefficients)
+
+    def _per_batch_start(
+        self,
+        weights_goal: torch.Tensor,
+        times: torch.Tensor,
+        init_time: torch.Tensor,
+        init_pos: torch.Tensor,
+        init_vel: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Condition times (or time vectors) that differ across the batch: c1, c2 per element."""
         # One basis evaluation for the query times and the condition times together.
         num_query = times.numel()
         both_pos, both_vel = self.basis(torch.cat([times.reshape(-1), init_time.reshape(-1)]))
