@@ -24,7 +24,12 @@ class Probe:
     def record(self, name: str, qos=None):
         ep = endpoint(name)
         self.got.setdefault(name, [])
-        self.node.create_subscription(ep.msg_class(), name, self.got[name].append, qos or ep.qos.profile())
+        if qos is None:
+            # The contract's QoS with a deep queue: the probe must not drop what a lockstep
+            # stack publishes faster than the test process spins.
+            qos = ep.qos.profile()
+            qos.depth = 100_000
+        self.node.create_subscription(ep.msg_class(), name, self.got[name].append, qos)
         return self.got[name]
 
     def publish(self, name: str, msg) -> None:

@@ -5,9 +5,8 @@ from __future__ import annotations
 import sys
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 
 from trpl_ros.nodes.contract import endpoint
 
@@ -38,13 +37,19 @@ def params(node: Node, defaults: dict) -> dict:
     out = {}
     for key, value in defaults.items():
         if isinstance(value, list) and not value:
-            # An empty list has no element type; these parameters are float arrays.
-            desc = ParameterDescriptor(type=ParameterType.PARAMETER_DOUBLE_ARRAY)
-            value = node.declare_parameter(key, Parameter.Type.DOUBLE_ARRAY, desc).value
+            # An empty list has no element type; such parameters are typed by what is set.
+            desc = ParameterDescriptor(dynamic_typing=True)
+            value = node.declare_parameter(key, None, desc).value
             out[key] = list(value) if value is not None else []
         else:
             out[key] = node.declare_parameter(key, value).value
     return out
+
+
+def list_param(node: Node, key: str) -> list:
+    """The current value of a list parameter declared by ``params`` ([] while unset)."""
+    value = node.get_parameter(key).value
+    return list(value) if value is not None else []
 
 
 def make_executor(kind: str):
@@ -62,19 +67,26 @@ def run(node_class, args=None) -> int:
     """Init rclpy, build the node, spin until Ctrl-C / shutdown, clean up; returns the exit code."""
     rclpy.init(args=sys.argv if args is None else args)
     node = None
+    code = 0
     try:
         node = node_class()
         executor = make_executor(node.executor_kind)
         executor.add_node(node)
         node.get_logger().info(f"{node.get_name()} ready")
         executor.spin()
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
-    except rclpy.executors.ExternalShutdownException:
-        pass
+    except ValueError as err:  # a bad parameter: one line, not a traceback
+        print(f"[{node_class.__name__}] error: {err}", file=sys.stderr, flush=True)
+        code = 2
+    except Exception:
+        # Ctrl-C shuts the context down under a running callback or wait set: that is a clean
+        # stop, not an error. Anything else is a bug and keeps its traceback.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.close()
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code

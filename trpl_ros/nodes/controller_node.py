@@ -13,6 +13,8 @@ joint_commands, controller/desired_state, controller/tracking_error.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 from rclpy.node import Node
 
@@ -21,12 +23,17 @@ from trpl_ros.control import (GAINS_1KHZ, GAINS_100HZ, GAINS_THESIS_50HZ, PDGrav
 from trpl_ros.nodes import common, convert
 from trpl_ros.nodes.contract import joint_names
 from trpl_ros.sim.robot import load_models
+from trpl_ros.sim.rollout import RolloutConfig
+from trpl_ros.sim.tasks import make_task
 from trpl_ros.sim.timing import ns_to_s
 
 GAIN_PRESETS = {"1khz": GAINS_1KHZ, "100hz": GAINS_100HZ, "thesis_50hz": GAINS_THESIS_50HZ}
 
 DEFAULTS = {
-    "gains": "100hz",            # preset name; kp / kd below override it when non-empty
+    "gains": "task",             # "task": the gains the rollouts use for `task` (RolloutConfig.gains),
+                                 # or a preset name; kp / kd below override either when non-empty
+    "task": "reach_dense",
+    "task_overrides": "{}",      # JSON object, as the sim node's
     "kp": [],
     "kd": [],
     "require_trajectory": False,  # lockstep with a planner: wait for a segment covering t_k
@@ -43,11 +50,16 @@ class ControllerNode(Node):
         self.p = common.params(self, DEFAULTS)
         self.executor_kind = self.p["executor"]
         self.names = joint_names()
-        gains = GAIN_PRESETS.get(self.p["gains"])
-        if gains is None:
-            raise ValueError(f"gains: expected one of {sorted(GAIN_PRESETS)}, got {self.p['gains']!r}")
-        kp = np.array(self.p["kp"]) if len(self.p["kp"]) else gains.kp
-        kd = np.array(self.p["kd"]) if len(self.p["kd"]) else gains.kd
+        if self.p["gains"] == "task":
+            overrides = json.loads(self.p["task_overrides"])
+            task = make_task(self.p["task"], **overrides)
+            kp, kd = RolloutConfig(task=self.p["task"], task_overrides=overrides).gains(task)
+        elif self.p["gains"] in GAIN_PRESETS:
+            kp, kd = GAIN_PRESETS[self.p["gains"]]
+        else:
+            raise ValueError(f"gains: expected 'task' or one of {sorted(GAIN_PRESETS)}, got {self.p['gains']!r}")
+        kp = np.array(self.p["kp"]) if len(self.p["kp"]) else kp
+        kd = np.array(self.p["kd"]) if len(self.p["kd"]) else kd
         _, pin_model = load_models("arm")
         self.controller = PDGravityController(pin_model, kp, kd)
         self.ruckig = RuckigFilter(self.p["ruckig_dt_s"]) if self.p["use_ruckig"] else None
@@ -81,7 +93,7 @@ class ControllerNode(Node):
             self.state_order.check(s.episode, s.stamp_ns, "joint_states", "state not answered",
                                    allow_equal=True)
         except convert.Rejected as err:
-            self.warn("joint_states", str(err))
+            self.warn(str(err))
             return
         if s.episode != self.episode:
             self._start_episode(s)
@@ -94,7 +106,7 @@ class ControllerNode(Node):
         try:
             seg = convert.read_trajectory(msg, "planner/joint_trajectory", self.names)
         except convert.Rejected as err:
-            self.warn("planner/joint_trajectory", str(err))
+            self.warn(str(err))
             return
         if seg.episode < self.episode:
             self.warn("trajectory_stale", f"planner/joint_trajectory: segment of episode {seg.episode} "

@@ -264,8 +264,13 @@ class ThrottledLog:
         self.suppressed: dict[str, int] = {}
         self.total = 0
 
-    def __call__(self, key: str, text: str) -> bool:
-        """Log ``text`` unless ``key`` was logged less than ``period_s`` ago; returns whether it logged."""
+    def __call__(self, key: str, text: str | None = None) -> bool:
+        """Log ``text`` unless ``key`` was logged less than ``period_s`` ago; returns whether it logged.
+
+        Without ``text`` the key is the line itself: repeats of the same problem are held back,
+        a different problem on the same topic is not.
+        """
+        text = key if text is None else text
         self.total += 1
         now = time.monotonic()
         last = self._last.get(key, -math.inf)

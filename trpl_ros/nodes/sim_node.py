@@ -33,6 +33,7 @@ from trpl_ros.control import PDGravityController
 from trpl_ros.nodes import common, convert
 from trpl_ros.nodes.contract import joint_names
 from trpl_ros.sim.robot import load_models
+from trpl_ros.sim.rollout import RolloutConfig
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import make_task
 
@@ -43,10 +44,14 @@ DEFAULTS = {
     "mode": "lockstep",         # lockstep | realtime
     "auto_start": True,         # start episode 0 at startup (else wait for sim/reset)
     "reset_context": [],  # context for the next sim/reset; empty = sample from the task
+    "reset_seed": [],  # seed words of the next reset's generator (numpy default_rng(words));
+                            # empty = the node's own generator. The planner sets [seed, i] exactly as
+                            # RolloutPool.run does for episode i, so contexts and goal switches match.
     "resend_after_s": 0.5,      # lockstep: publish an unanswered state again after this wall time
     "realtime_factor": 1.0,     # realtime: sim seconds per wall second
     "watchdog_s": 0.02,         # realtime: command older than this (sim time) -> safe hold
-    "hold_kd": 5.0,             # safe-hold damping, N m s/rad
+    "hold_kd": [],              # safe-hold damping [7], N m s/rad; empty = the task's PD damping
+                                # (a damping gain is only stable below ~2 inertia / control_dt)
     "executor": "single",
 }
 
@@ -66,8 +71,10 @@ class SimNode(Node):
         self.rng = np.random.default_rng(int(self.p["seed"]))
         self.dt_ns = int(self.task.control_dt_ns)
         _, pin_model = load_models("arm")
-        kd = float(self.p["hold_kd"])
-        self.safe_hold = PDGravityController(pin_model, np.zeros(7), np.full(7, kd))
+        kd = (np.asarray(self.p["hold_kd"], dtype=float) if self.p["hold_kd"]
+              else RolloutConfig(task=self.p["task"], task_overrides=overrides).gains(self.task)[1])
+        self.hold_kd = kd
+        self.safe_hold = PDGravityController(pin_model, np.zeros(7), kd)
         self.warn = convert.ThrottledLog(self.get_logger().warning)
 
         self.episode = -1
@@ -80,7 +87,7 @@ class SimNode(Node):
         self.cmd_episode = -1
         self.stale = False
         self.published_at = 0.0
-        self.context = None
+        self.episode_context = None
         self.episode_return = 0.0
         self.cmd_order = convert.StampOrder()
         self.stats = {"steps": 0, "resent": 0, "safe_hold_steps": 0, "diverged": 0}
@@ -105,7 +112,7 @@ class SimNode(Node):
             self._new_episode(None)
 
     def close(self) -> None:
-        self.get_logger().info(f"sim_node stats: {json.dumps(self.stats)}")
+        print(f"sim_node stats: {json.dumps(self.stats)}", flush=True)  # rosout is gone by now
 
     # ---- episodes ------------------------------------------------------------------------
 
@@ -115,12 +122,14 @@ class SimNode(Node):
                 ctx = np.asarray(prm.value if prm.value is not None else [], dtype=float)
                 if ctx.size and not np.all(np.isfinite(ctx)):
                     return SetParametersResult(successful=False, reason="reset_context: NaN/inf")
+            if prm.name == "reset_seed" and any(int(w) < 0 for w in (prm.value or [])):
+                return SetParametersResult(successful=False, reason="reset_seed: expected integers >= 0")
         return SetParametersResult(successful=True)
 
-    def _new_episode(self, context) -> None:
-        self.sim.reset(context=context, rng=self.rng)  # raises ValueError on a bad context first
+    def _new_episode(self, context, rng=None) -> None:
+        self.sim.reset(context=context, rng=self.rng if rng is None else rng)  # ValueError on a bad context
         self.episode += 1
-        self.context = context
+        self.episode_context = context
         self.cmd_order.reset()
         self.active = True
         self.held = None
@@ -130,11 +139,13 @@ class SimNode(Node):
         self._publish_state()
 
     def on_reset(self, request, response):
-        ctx = list(self.get_parameter("reset_context").value or [])
+        ctx = common.list_param(self, "reset_context")
         context = np.asarray(ctx, dtype=float) if ctx else None
+        words = [int(w) for w in common.list_param(self, "reset_seed")]
+        rng = np.random.default_rng(words) if words else None
         was = (self.episode, self.sim.step_index, self.episode_return, self.active)
         try:
-            self._new_episode(context)
+            self._new_episode(context, rng)
         except ValueError as err:
             response.success = False
             response.message = f"sim/reset: rejected reset_context {ctx}: {err}; episode not reset"
@@ -182,7 +193,7 @@ class SimNode(Node):
         try:
             c = convert.read_joint_state(msg, "joint_commands", self.names, fields=("effort",), action=action)
         except convert.Rejected as err:
-            self.warn("joint_commands", str(err))
+            self.warn(str(err))
             return
         t_k = self.sim.step_index * self.dt_ns
         if c.episode != self.episode or not self.active:
@@ -205,7 +216,7 @@ class SimNode(Node):
             try:
                 self.cmd_order.check(c.episode, c.stamp_ns, "joint_commands", action, allow_equal=True)
             except convert.Rejected as err:
-                self.warn("joint_commands_stamp", str(err))
+                self.warn(str(err))
                 return
             self.cmd_tau, self.cmd_answers_ns = c.effort, c.stamp_ns
 
@@ -214,7 +225,7 @@ class SimNode(Node):
         try:
             tau = convert.read_effort_array(msg, "effort_controller/commands", self.names, action)
         except convert.Rejected as err:
-            self.warn("effort_controller/commands", str(err))
+            self.warn(str(err))
             return
         if self.lockstep:
             self.warn("effort_lockstep", "effort_controller/commands: carries no stamp, so it cannot "
@@ -233,7 +244,7 @@ class SimNode(Node):
                 what = "no command yet" if self.cmd_tau is None else f"last command {age_s * 1e3:.1f} ms old"
                 self.get_logger().warning(
                     f"watchdog: {what} (limit {self.p['watchdog_s'] * 1e3:.1f} ms); safe hold: gravity "
-                    f"compensation + damping {self.p['hold_kd']} N m s/rad until commands resume")
+                    f"compensation + damping {self.hold_kd.tolist()} N m s/rad until commands resume")
             self.stats["safe_hold_steps"] += 1
             q, qd = self.sim.state()
             return self.safe_hold.torque(q, qd, q, np.zeros(7))
@@ -267,7 +278,7 @@ class SimNode(Node):
             self.get_logger().error(
                 f"sim diverged in episode {self.episode} at step {k} ({info.get('diverged_reason', 'NaN/inf or MuJoCo warning')}); "
                 "episode ended with diverged = 1, physics reset to the episode start")
-            self.sim.reset(context=self.context, rng=self.rng)
+            self.sim.reset(context=self.episode_context, rng=self.rng)
         if done:
             self.active = False
             self.get_logger().info(
