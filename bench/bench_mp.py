@@ -6,13 +6,14 @@ conditioning (B.11) and input checks cost nothing; ``ratio`` = trajectory time /
 (goal: <= 3 at batch 1024). Precompute is reported in ms and as a ratio to a same-run
 reference op (1e6-element float64 exp), since its goal (< 50 ms) is absolute.
 
-    PYTHONPATH=. python bench/bench_mp.py [--quick]
+    PYTHONPATH=. python bench/bench_mp.py [--quick] [--threads N]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 
 import torch
@@ -22,47 +23,59 @@ from trpl_ros.learning.mp import ProDMP, ProMP
 NUM_DOF, NUM_BASIS, NUM_TIMES = 7, 4, 100
 
 
-def seconds_per_call(fn, min_time_s: float) -> float:
-    """Best of 5 repeats of the mean time per call, each repeat running >= min_time_s / 5.
+def seconds_per_call(fns, min_time_s: float, repeats: int = 7) -> list[float]:
+    """Best-of-``repeats`` mean time per call of each function, the functions interleaved.
 
-    The best, not the median: on a shared machine other processes only ever add time, and the
-    floor and the trajectory are then compared under the least disturbed conditions each.
+    Interleaving puts the trajectory and its floor under the same load; the best, not the
+    median, because other processes on a shared machine only ever add time. Time is this
+    process's CPU time (time.process_time): with one torch thread it excludes the waits for a
+    core that dominate wall time when the machine is oversubscribed.
     """
-    fn()
-    calls = 1
-    while True:
-        start = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        elapsed = time.perf_counter() - start
-        if elapsed >= min_time_s / 5:
-            break
-        calls *= 2
-    samples = []
-    for _ in range(5):
-        start = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        samples.append((time.perf_counter() - start) / calls)
-    return min(samples)
+    counts = []
+    for fn in fns:
+        fn()
+        calls = 1
+        while True:
+            start = time.process_time()
+            for _ in range(calls):
+                fn()
+            if time.process_time() - start >= min_time_s / repeats:
+                break
+            calls *= 2
+        counts.append(calls)
+    best = [math.inf] * len(fns)
+    for _ in range(repeats):
+        for i, (fn, calls) in enumerate(zip(fns, counts)):
+            start = time.process_time()
+            for _ in range(calls):
+                fn()
+            best[i] = min(best[i], (time.process_time() - start) / calls)
+    return best
 
 
-def bench_prodmp(batch: int, dtype: torch.dtype, min_time_s: float) -> dict:
+def bench_prodmp(batch: int, dtype: torch.dtype, min_time_s: float, distinct_starts: bool = False) -> dict:
+    """``distinct_starts``: every trajectory has its own t_b (learner batches), which takes the
+    per-element c1, c2 path instead of the shared-t_b folded basis (rollouts, planner)."""
     mp = ProDMP(num_dof=NUM_DOF, num_basis=NUM_BASIS, tau=2.0, alpha=10.0, alpha_phase=3.0,
                 basis_bandwidth_factor=3.0, weights_scale=0.3, goal_scale=0.3,
                 auto_scale_basis=True, dt=0.01, dtype=dtype)
     gen = torch.Generator().manual_seed(0)
     params = torch.randn(batch, mp.num_params, generator=gen).to(dtype)
     init_time = torch.full((batch,), 0.5, dtype=dtype)
+    if distinct_starts:
+        init_time = init_time - 0.4 * torch.rand(batch, generator=gen).to(dtype)
     init_pos = torch.randn(batch, NUM_DOF, generator=gen).to(dtype)
     init_vel = torch.randn(batch, NUM_DOF, generator=gen).to(dtype)
     times = 0.5 + 0.01 * torch.arange(NUM_TIMES, dtype=dtype)
     pos_basis, vel_basis = mp.basis(times)
     weights = params.unflatten(-1, (NUM_DOF, NUM_BASIS + 1))  # [B, D, N+1]
 
-    t_traj = seconds_per_call(lambda: mp.trajectory(params, times, init_time, init_pos, init_vel), min_time_s)
-    t_floor = seconds_per_call(lambda: _floor(pos_basis, vel_basis, weights), min_time_s)
-    return _line("prodmp_trajectory", batch, dtype, t_traj, t_floor)
+    t_traj, t_floor = seconds_per_call([
+        lambda: mp.trajectory(params, times, init_time, init_pos, init_vel),
+        lambda: _floor(pos_basis, vel_basis, weights),
+    ], min_time_s)
+    figure = "prodmp_trajectory_distinct_t_b" if distinct_starts else "prodmp_trajectory"
+    return _line(figure, batch, dtype, t_traj, t_floor)
 
 
 def bench_promp(batch: int, dtype: torch.dtype, min_time_s: float) -> dict:
@@ -71,8 +84,9 @@ def bench_promp(batch: int, dtype: torch.dtype, min_time_s: float) -> dict:
     times = 0.02 * torch.arange(NUM_TIMES, dtype=dtype)
     pos_basis, vel_basis = mp.basis(times)
     weights = params.unflatten(-1, (NUM_DOF, NUM_BASIS + 1))
-    t_traj = seconds_per_call(lambda: mp.trajectory(params, times), min_time_s)
-    t_floor = seconds_per_call(lambda: _floor(pos_basis, vel_basis, weights), min_time_s)
+    t_traj, t_floor = seconds_per_call([
+        lambda: mp.trajectory(params, times), lambda: _floor(pos_basis, vel_basis, weights),
+    ], min_time_s)
     return _line("promp_trajectory", batch, dtype, t_traj, t_floor)
 
 
@@ -99,8 +113,7 @@ def bench_precompute(min_time_s: float) -> dict:
                auto_scale_basis=True, dt=0.01)
 
     reference_input = torch.rand(1_000_000, dtype=torch.float64)
-    t_build = seconds_per_call(build, min_time_s)
-    t_reference = seconds_per_call(lambda: torch.exp(reference_input), min_time_s)
+    t_build, t_reference = seconds_per_call([build, lambda: torch.exp(reference_input)], min_time_s)
     return {
         "figure": "prodmp_precompute", "ms": round(1e3 * t_build, 3), "goal_ms": 50.0,
         "reference": "exp of 1e6 float64", "reference_ms": round(1e3 * t_reference, 3),
@@ -111,12 +124,17 @@ def bench_precompute(min_time_s: float) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short timing windows (smoke run)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch intra-op threads (1: reproducible on a shared machine)")
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
     min_time_s = 0.05 if args.quick else 0.5
     print(json.dumps(bench_precompute(min_time_s)), flush=True)
     for dtype in (torch.float32, torch.float64):
         for batch in (1, 64, 1024):
             print(json.dumps(bench_prodmp(batch, dtype, min_time_s)), flush=True)
+    for dtype in (torch.float32, torch.float64):
+        print(json.dumps(bench_prodmp(1024, dtype, min_time_s, distinct_starts=True)), flush=True)
     for dtype in (torch.float32, torch.float64):
         print(json.dumps(bench_promp(1024, dtype, min_time_s)), flush=True)
 

@@ -247,6 +247,10 @@ def test_leading_batch_dims_broadcast_like_separate_calls():
     times = torch.linspace(0.6, 1.5, 10, dtype=F64)
     pos, vel = mp.trajectory(params, times, init_time, init_pos, init_vel)
     assert pos.shape == vel.shape == (2, 4, 10, 3)
+    # Equal condition times take the shared path; their batch shape still counts.
+    pos_eq, _ = mp.trajectory(params[0, 0], times, torch.full((4,), 0.2, dtype=F64), init_pos[0, 1], init_vel)
+    assert pos_eq.shape == (4, 10, 3)
+    assert torch.allclose(pos_eq[2], pos[0, 1], rtol=0.0, atol=1e-13)
     per_batch_times = times + 0.01 * torch.arange(4, dtype=F64).unsqueeze(-1)  # [4, T]
     pos_bt, vel_bt = mp.trajectory(params, per_batch_times, init_time, init_pos, init_vel)
     assert pos_bt.shape == (2, 4, 10, 3)

@@ -73,10 +73,19 @@ def check_values(
     return {name: (low, high) for name, low, high in ranges}
 
 
-def broadcast_batch(shapes: dict[str, tuple[int, ...]]) -> torch.Size:
-    """Broadcast the leading batch shapes of all inputs, or say which ones disagree."""
-    try:
-        return torch.broadcast_shapes(*shapes.values())
-    except RuntimeError as error:
-        listed = ", ".join(f"{name} batch {list(shape)}" for name, shape in shapes.items())
-        raise ValueError(f"batch shapes do not broadcast: {listed}") from error
+def broadcast_batch(shapes: dict[str, tuple[int, ...]]) -> tuple[int, ...]:
+    """Broadcast the leading batch shapes of all inputs, or say which ones disagree.
+
+    Plain Python: torch.broadcast_shapes costs tens of microseconds per call, a visible part
+    of a whole small-batch trajectory.
+    """
+    ndim = max((len(shape) for shape in shapes.values()), default=0)
+    out = [1] * ndim
+    for shape in shapes.values():
+        for axis, size in enumerate(shape, start=ndim - len(shape)):
+            if size != 1:
+                if out[axis] not in (1, size):
+                    listed = ", ".join(f"{name} batch {list(s)}" for name, s in shapes.items())
+                    raise ValueError(f"batch shapes do not broadcast: {listed}")
+                out[axis] = size
+    return tuple(out)

@@ -52,5 +52,7 @@ def evaluate_hermite(times_s: torch.Tensor, spacing_s: float, coefficients: torc
     # The last interval is closed on the right, so t = t_end uses s = 1 of interval G - 2.
     index = scaled.floor().clamp(0, coefficients.shape[0] - 1)
     s = (scaled - index).unsqueeze(-1)
-    a0, a1, a2, a3 = coefficients[index.long()].unbind(-2)
+    # index_select on the flattened index: several times faster than advanced indexing here.
+    rows = coefficients.index_select(0, index.long().reshape(-1))
+    a0, a1, a2, a3 = rows.view(*index.shape, *coefficients.shape[1:]).unbind(-2)
     return a0 + s * (a1 + s * (a2 + s * a3))

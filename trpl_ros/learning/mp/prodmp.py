@@ -117,10 +117,9 @@ def initial_condition_coefficients(
     reference_time_s: torch.Tensor,
     init_pos: torch.Tensor,
     init_vel: torch.Tensor,
-    basis_pos_at_init: torch.Tensor,
-    basis_vel_at_init: torch.Tensor,
+    basis_at_init: torch.Tensor,
     weights_goal: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor]:
+) -> torch.Tensor:
     """c1, c2 of the initial value problem (B.11) for y(t_b) = y_b, y'(t_b) = y_b'.
 
     The homogeneous part is written with complementary functions shifted to a reference time
@@ -139,21 +138,22 @@ def initial_condition_coefficients(
     init_time_s, reference_time_s : Tensor, shape [*batch]
     init_pos, init_vel : Tensor, shape [*batch, dof]
         y_b in rad and y_b' in rad/s.
-    basis_pos_at_init, basis_vel_at_init : Tensor, shape [*batch, K]
-        Phi(t_b), Phi'(t_b) (K = num_basis + 1).
+    basis_at_init : Tensor, shape [*batch, K, 2]
+        Columns Phi(t_b), Phi'(t_b) (K = num_basis + 1).
     weights_goal : Tensor, shape [*batch, dof, K]
 
     Returns
     -------
-    c1, c2 : Tensor, shape [*batch, dof]
+    Tensor, shape [*batch, dof, 2]
+        (c1, c2) per joint.
     """
-    # Elementwise product + sum: batched matvecs through bmm cost ~1 us per tiny matrix.
-    dy = init_pos - (weights_goal * basis_pos_at_init.unsqueeze(-2)).sum(-1)
-    dv = init_vel - (weights_goal * basis_vel_at_init.unsqueeze(-2)).sum(-1)
+    at_init = torch.matmul(weights_goal, basis_at_init)  # [*batch, dof, 2]: Phi_b^T w_g, Phi_b'^T w_g
+    dy = init_pos - at_init[..., 0]
+    dv = init_vel - at_init[..., 1]
     delay = (init_time_s - reference_time_s).unsqueeze(-1)
     slope = dv + k * dy
     growth = torch.exp(k * delay)
-    return growth * (dy - slope * delay), growth * slope
+    return torch.stack([growth * (dy - slope * delay), growth * slope], -1)
 
 
 def state_response(k: float, times_s: torch.Tensor, init_time_s: float) -> tuple[torch.Tensor, ...]:
@@ -336,15 +336,15 @@ class ProDMP:
         check_last_dim("init_vel", init_vel, self.num_dof, "rad/s per joint")
         ranges = check_values({"params": params, "init_time": init_time, "init_pos": init_pos,
                                "init_vel": init_vel}, times, self.max_time, init_time)
-        broadcast_batch({
+        batch = broadcast_batch({
             "params": params.shape[:-1], "times": times.shape[:-1], "init_time": init_time.shape,
             "init_pos": init_pos.shape[:-1], "init_vel": init_vel.shape[:-1],
         })
         weights_goal = params.unflatten(-1, (self.num_dof, self.num_basis + 1))
         first_init, last_init = ranges["init_time"]
         if times.dim() == 1 and first_init == last_init:
-            return self._shared_start(weights_goal, times, first_init, init_pos, init_vel)
-        return self._per_batch_start(weights_goal, times, init_time, init_pos, init_vel)
+            return self._shared_start(weights_goal, times, first_init, init_pos, init_vel, batch)
+        return self._per_batch_start(weights_goal, times, init_time, init_pos, init_vel, batch)
 
     def _shared_start(
         self,
@@ -353,6 +353,7 @@ class ProDMP:
         init_time_s: float,
         init_pos: torch.Tensor,
         init_vel: torch.Tensor,
+        batch: tuple[int, ...],
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """One t_b and one time vector for the whole batch (rollouts, one replanning step).
 
@@ -368,7 +369,6 @@ class ProDMP:
         pos_basis, vel_basis = pos_basis[:num_query], vel_basis[:num_query]
         pos_full = torch.cat([pos_basis - h1 * at_pos - h2 * at_vel, h1, h2], -1)  # [T, K+2]
         vel_full = torch.cat([vel_basis - dh1 * at_pos - dh2 * at_vel, dh1, dh2], -1)
-        batch = torch.broadcast_shapes(weights_goal.shape[:-2], init_pos.shape[:-1], init_vel.shape[:-1])
         coefficients = torch.cat([
             weights_goal.expand(*batch, -1, -1), init_pos.unsqueeze(-1).expand(*batch, -1, -1),
             init_vel.unsqueeze(-1).expand(*batch, -1, -1),
@@ -382,19 +382,20 @@ class ProDMP:
         init_time: torch.Tensor,
         init_pos: torch.Tensor,
         init_vel: torch.Tensor,
+        batch: tuple[int, ...],
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Condition times (or time vectors) that differ across the batch: c1, c2 per element."""
         # One basis evaluation for the query times and the condition times together.
-        num_query = times.numel()
-        both_pos, both_vel = self.basis(torch.cat([times.reshape(-1), init_time.reshape(-1)]))
-        pos_basis = both_pos[:num_query].view(*times.shape, -1)  # [*bt, T, K]
-        vel_basis = both_vel[:num_query].view(*times.shape, -1)
-        at_init_pos = both_pos[num_query:].view(*init_time.shape, -1)  # [*bi, K]
-        at_init_vel = both_vel[num_query:].view(*init_time.shape, -1)
+        num_query, width = times.numel(), self.num_basis + 1
+        both = evaluate_hermite(torch.cat([times.reshape(-1), init_time.reshape(-1)]),
+                                self.spacing_s, self._coefficients)  # [Q, 2K]: pos then vel
+        pos_basis = both[:num_query, :width].view(*times.shape, width)  # [*bt, T, K]
+        vel_basis = both[:num_query, width:].view(*times.shape, width)
+        at_init = both[num_query:].view(*init_time.shape, 2, width).transpose(-1, -2)  # [*bi, K, 2]
         reference = times[..., 0]
-        c1, c2 = initial_condition_coefficients(
-            self._k, init_time, reference, init_pos, init_vel, at_init_pos, at_init_vel, weights_goal
-        )
+        c = initial_condition_coefficients(
+            self._k, init_time, reference, init_pos, init_vel, at_init, weights_goal
+        )  # [*batch, D, 2]
         shifted = times - reference.unsqueeze(-1)
         y1 = torch.exp(-self._k * shifted)
         y2 = shifted * y1
@@ -402,11 +403,7 @@ class ProDMP:
         dy2 = y1 - self._k * y2
         pos_full = torch.cat([y1.unsqueeze(-1), y2.unsqueeze(-1), pos_basis], -1)  # [*bt, T, K+2]
         vel_full = torch.cat([dy1.unsqueeze(-1), dy2.unsqueeze(-1), vel_basis], -1)
-        batch = torch.broadcast_shapes(c1.shape[:-1], weights_goal.shape[:-2], times.shape[:-1])
-        coefficients = torch.cat([
-            c1.unsqueeze(-1).expand(*batch, -1, -1), c2.unsqueeze(-1).expand(*batch, -1, -1),
-            weights_goal.expand(*batch, -1, -1),
-        ], -1)  # [*batch, D, K+2]
+        coefficients = torch.cat([c.expand(*batch, -1, -1), weights_goal.expand(*batch, -1, -1)], -1)
         return apply_basis(pos_full, vel_full, coefficients)
 
 

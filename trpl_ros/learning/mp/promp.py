@@ -149,12 +149,11 @@ class ProMP:
                 check_last_dim(name, value, self.num_dof, "per joint")
                 batches[name] = value.shape[:-1]
         check_values(finite, times, None, init_time)
-        broadcast_batch(batches)
+        batch = broadcast_batch(batches)
 
         weights = params.unflatten(-1, (self.num_dof, self.num_basis))  # [*batch, D, N]
         pos_basis, vel_basis = self.basis(times)  # [*bt, T, N]
-        if times.dim() > 1:
-            weights = weights.expand(*torch.broadcast_shapes(weights.shape[:-2], times.shape[:-1]), -1, -1)
+        weights = weights.expand(*batch, -1, -1)
         return apply_basis(pos_basis, vel_basis, weights)
 
     def fit(self, times: torch.Tensor, pos: torch.Tensor, ridge: float = 1e-10) -> torch.Tensor:
