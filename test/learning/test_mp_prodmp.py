@@ -306,3 +306,16 @@ def test_bad_input_raises_value_error_naming_the_argument(override, message):
     mp = ProDMP(3, 4, 2.0)
     with pytest.raises(ValueError, match=message):
         _call(mp, **override)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(num_basis=-1), "num_basis: expected an integer >= 0"),
+    (dict(tau=0.0), "tau: expected a finite value > 0"),
+    (dict(max_time=1.0), "max_time: expected a finite time >= tau"),
+    (dict(alpha=100.0, dtype=torch.float32), "overflows torch.float32"),
+])
+def test_bad_construction_raises_value_error(kwargs, message):
+    args = dict(num_dof=2, num_basis=3, tau=2.0)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=message):
+        ProDMP(**args)

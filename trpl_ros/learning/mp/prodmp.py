@@ -15,8 +15,11 @@ Conventions chosen here (docs/mp.md has the full list):
   only enters through the ODE coefficients and the phase.
 - Phi's weight columns, y2 p2 - y1 p1 with p1, p2 of (B.8), are tabulated once in float64 on a
   uniform grid over [0, max_time], together with their first and second time derivatives, and
-  cubic-Hermite interpolated. The goal column, y2 q2 - y1 q1 = 1 - (1 + k t) exp(-k t) (B.9), and
-  y1, y2 are evaluated in closed form at the query times.
+  cubic-Hermite interpolated. The goal column, y2 q2 - y1 q1 = 1 - (1 + k t) exp(-k t) (B.9), is
+  tabulated from its closed form the same way; y1, y2 are evaluated in closed form.
+- Two exact forms of the initial condition (B.11): one t_b for the whole batch folds it into the
+  basis (``state_response``, one GEMM); per-element t_b solves c1, c2 per element
+  (``initial_condition_coefficients``).
 - auto_scale_basis divides each position-basis column by its maximum |value| over [0, tau]; then
   weights_scale / goal_scale multiply them. Both are folded into the tabulated basis, so params
   are the policy's raw outputs and the attractor is g_attr = goal_scale * g / max(goal column).
@@ -232,6 +235,13 @@ class ProDMP:
             raise ValueError(f"max_time: expected a finite time >= tau = {tau} s, got {max_time}")
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype}")
+        # The condition scales the homogeneous part by exp(k |t - t_b|) <= exp(k max_time).
+        growth_exponent = alpha * max_time / (2.0 * tau)
+        if growth_exponent > 0.9 * math.log(torch.finfo(dtype).max):
+            raise ValueError(
+                f"alpha * max_time / (2 tau) = {growth_exponent:g}: exp of it overflows {dtype}; "
+                f"lower alpha or max_time, or use torch.float64"
+            )
 
         self.num_dof = int(num_dof)
         self.num_basis = int(num_basis)

@@ -7,7 +7,7 @@ pulls the start of every trajectory towards 0 (the MP3-BB box-pushing setting us
 
 A ProMP has no initial-condition term: it is the black-box (MP3-BB) primitive that starts from
 its own weights. ``trajectory`` therefore accepts init_time, init_pos, init_vel only to share
-the ProDMP call; they are shape-checked and do not change the result.
+the ProDMP call; they are shape-checked and their values do not change the result.
 """
 
 from __future__ import annotations
@@ -124,7 +124,8 @@ class ProMP:
             Absolute, strictly increasing times in s, >= 0.
         init_time : Tensor, shape [*batch], optional
         init_pos, init_vel : Tensor, shape [*batch, num_dof], optional
-            Shape-checked and ignored: a ProMP starts from its own weights.
+            Shape-checked (their batch shapes broadcast into the output's); values ignored:
+            a ProMP starts from its own weights.
 
         Returns
         -------
