@@ -9,10 +9,12 @@ qos: {reliability: reliable, durability: volatile, history: keep_last, depth: 10
 fields:
   data: {meaning: "safetensors bytes"}
   tensors:
-    observations: {shape: "[segments, obs_dim]", dtype: float64, meaning: "observation at each segment start"}
-    weights: {shape: "[segments, act_dim]", dtype: float64, meaning: "MP weights sampled by the behaviour policy"}
-    log_probs: {shape: "[segments]", dtype: float64, meaning: "behaviour log-probability of each weight vector"}
-    segment_returns: {shape: "[segments]", dtype: float64, meaning: "sum of rewards of each segment"}
-    segment_steps: {shape: "[segments]", dtype: int64, meaning: "control step at each segment start"}
+    obs: {shape: "[segments, obs_dim]", dtype: float32, meaning: "policy input at each segment start (as the behaviour policy saw it)"}
+    actions: {shape: "[segments, act_dim]", dtype: float32, meaning: "MP weights drawn by the behaviour policy"}
+    mean: {shape: "[segments, act_dim]", dtype: float32, meaning: "behaviour policy mean"}
+    cov: {shape: "[segments, act_dim] or [segments, act_dim, act_dim]", dtype: float32, meaning: "behaviour covariance (variances if diagonal)"}
+    log_probs: {shape: "[segments]", dtype: float32, meaning: "log pi_old(w | s)"}
+    segment_returns: {shape: "[segments]", dtype: float64, meaning: "sum of the rewards of each segment"}
+    segment_steps: {shape: "[segments]", dtype: int64, meaning: "control step k at each segment start"}
   metadata:
-    json: {meaning: "JSON object: source (namespace), sequence (per source, from 0, +1 per episode), policy_version, episode_return, success, steps, deterministic"}
+    trpl_episode: {meaning: "JSON object: source (namespace), sequence (per source, from 0, +1 per record), policy_version, episode_index, episode_return, steps, success, diverged, deterministic, final_position_error_m, final_rotation_error_rad"}

@@ -7,4 +7,4 @@ rate: after every control step, before the observation of the next step
 qos: {reliability: reliable, durability: volatile, history: keep_last, depth: 100}
 fields:
   layout.dim: {meaning: "one dim labelled 'episode:<n>/step:<k>' (k = index of the step taken)"}
-  data: {size: 6, meaning: "[k, reward, terminated (0/1), truncated (0/1), success (0/1), diverged (0/1)]"}
+  data: {size: "6, or 8 at the episode's last step", meaning: "[k, reward, terminated (0/1), truncated (0/1), success (0/1), diverged (0/1), final_position_error_m, final_rotation_error_rad]"}

@@ -272,6 +272,8 @@ class SimNode(Node):
         done = bool(out.terminated or out.truncated or diverged)
         flags = [k, out.reward, float(out.terminated), float(out.truncated),
                  float(bool(info.get("success", False))), float(diverged)]
+        if "metrics" in info:  # the episode's last step also carries its final errors
+            flags += [info["metrics"].final_position_error_m, info["metrics"].final_rotation_error_rad]
         self.pub_rew.publish(convert.make_tagged_array(f"{convert.episode_tag(self.episode)}/step:{k}", flags))
         if diverged:
             self.stats["diverged"] += 1

@@ -1,0 +1,56 @@
+"""The ``learner/episodes`` record: one MP3 episode as safetensors bytes (never pickle).
+
+Tensors (msg_schemas/learner_episodes.yaml): per planning segment the policy input, weights,
+behaviour mean / covariance / log-probability (what ``SegmentSampler`` records), the segment
+return and its start step; the JSON metadata ``trpl_episode`` names the source stack, its
+sequence number and the policy version that acted.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import torch
+from safetensors.torch import load as load_bytes
+from safetensors.torch import save as save_bytes
+
+META_KEY = "trpl_episode"
+_TENSORS = ("obs", "actions", "mean", "cov", "log_probs", "segment_returns", "segment_steps")
+_META = ("source", "sequence", "policy_version", "episode_return", "steps", "success")
+
+
+class RecordError(ValueError):
+    """Bytes that are not a valid episode record; the message is one line."""
+
+
+def encode_episode(records: list[dict], starts: list[int], segment_returns, meta: dict) -> bytes:
+    """Bytes of one episode: ``records`` [S] of SegmentSampler dicts (A = 1 each), ``starts`` [S]
+    control steps, ``segment_returns`` [S], JSON-serializable ``meta``."""
+    if not (len(records) == len(starts) == len(segment_returns)):
+        raise ValueError(f"records, starts, segment_returns: expected equal lengths, got "
+                         f"{len(records)}, {len(starts)}, {len(segment_returns)}")
+    tensors = {key: torch.cat([r[key] for r in records]).contiguous() for key in ("obs", "actions", "mean", "cov", "log_probs")}
+    tensors["segment_returns"] = torch.as_tensor(np.asarray(segment_returns, dtype=np.float64))
+    tensors["segment_steps"] = torch.as_tensor(np.asarray(starts, dtype=np.int64))
+    return save_bytes(tensors, metadata={META_KEY: json.dumps(meta)})
+
+
+def decode_episode(data: bytes) -> tuple[dict[str, torch.Tensor], dict]:
+    """(tensors, meta) of an episode record; RecordError on anything malformed."""
+    try:
+        tensors = load_bytes(bytes(data))
+        n = int.from_bytes(bytes(data[:8]), "little")
+        meta = json.loads(json.loads(bytes(data[8:8 + n]))["__metadata__"][META_KEY])
+    except Exception as err:  # safetensors and json raise several types for garbage
+        raise RecordError(f"not an episode record ({type(err).__name__}: {str(err)[:80]})") from None
+    missing = [k for k in _TENSORS if k not in tensors] + [k for k in _META if k not in meta]
+    if missing:
+        raise RecordError(f"episode record lacks {missing}")
+    s = tensors["segment_returns"].shape[0]
+    if any(tensors[k].shape[0] != s for k in _TENSORS) or s < 1:
+        raise RecordError(f"episode record: tensors disagree on the number of segments "
+                          f"{ {k: tuple(tensors[k].shape) for k in _TENSORS} }")
+    if not all(torch.isfinite(tensors[k].double()).all() for k in _TENSORS):
+        raise RecordError("episode record: non-finite values")
+    return tensors, meta

@@ -1,0 +1,262 @@
+"""planner_node: runs MP3 episodes through the sim and controller nodes.
+
+Per episode i: sets the sim's ``reset_seed`` to [seed, i] (exactly as ``RolloutPool.run`` seeds
+episode i) and calls ``sim/reset``. At every replanning step k (k = 0, k + replan_every, ...;
+only k = 0 for MP3-BB) it takes the observation at t_k (context observation for MP3-BB),
+draws weights with the learning core's ``SegmentSampler`` (mean weights when
+``deterministic``), plans with ``plan_segment`` from the last desired state (or the measured
+one) and publishes the segment on ``planner/joint_trajectory``. Rewards are summed per segment
+with the same numpy reduction the rollout workers use; at the episode's end one record goes to
+``learner/episodes`` (safetensors bytes, msg_schemas/learner_episodes.yaml).
+
+The policy comes from ``policy_checkpoint`` (a checkpoint path) or, when that is empty, from
+``learner/policy``; a new policy is swapped in between episodes, never during one.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import torch
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.node import Node
+from std_msgs.msg import UInt8MultiArray
+from std_srvs.srv import Trigger
+
+from trpl_ros.learning.algorithms.mp3 import SegmentSampler
+from trpl_ros.learning.checkpoint import CheckpointError, read_meta
+from trpl_ros.learning.mp3_skill import load_skill
+from trpl_ros.nodes import common, convert
+from trpl_ros.nodes.contract import joint_names
+from trpl_ros.nodes.episode_record import encode_episode
+from trpl_ros.sim.planning import plan_segment, segment_length
+from trpl_ros.sim.tasks import make_task
+
+DEFAULTS = {
+    "policy_checkpoint": "",   # checkpoint path; empty = wait for learner/policy
+    "episodes": 1,             # episodes to run, then exit (0 = run until stopped)
+    "seed": 0,                 # episode i resets with default_rng([seed, i]); weights from torch seed
+    "deterministic": False,    # mean weights (evaluation) instead of samples
+    "sim_node": "sim_node",    # name of the sim node in this namespace (for its set_parameters)
+    "source": "",              # label of this stack in episode records; default the namespace
+    "executor": "single",
+}
+
+
+class PlannerNode(Node):
+    def __init__(self):
+        super().__init__("planner_node")
+        self.p = common.params(self, DEFAULTS)
+        self.executor_kind = self.p["executor"]
+        self.names = joint_names()
+        self.source = self.p["source"] or self.get_namespace()
+        self.warn = convert.ThrottledLog(self.get_logger().warning)
+        self.generator = torch.Generator().manual_seed(int(self.p["seed"]))
+        self.skill = None
+        self.version = -1
+        self.pending_payload: bytes | None = None
+        self.index = 0                # episodes started by this planner
+        self.sequence = 0             # records published
+        self.episode = None           # the sim's episode id of the running episode
+        self.busy = False
+        self.latency_s: list[float] = []
+
+        self.pub_traj = common.publisher(self, "planner/joint_trajectory")
+        self.pub_rec = common.publisher(self, "learner/episodes")
+        common.subscription(self, "task/observation", self.on_obs)
+        common.subscription(self, "task/reward", self.on_reward)
+        common.subscription(self, "joint_states", self.on_state)
+        common.subscription(self, "learner/policy", self.on_policy)
+        self.cli_reset = common.client(self, "sim/reset")
+        self.cli_params = self.create_client(SetParameters, f"{self.p['sim_node']}/set_parameters")
+
+        if self.p["policy_checkpoint"]:
+            try:
+                path = self.p["policy_checkpoint"]
+                self._install(load_skill(path), "checkpoint", int(read_meta(path).get("iteration", 0)))
+            except CheckpointError as err:
+                raise ValueError(f"policy_checkpoint: {err}") from None
+        self.create_timer(0.2, self._maybe_start)
+
+    def close(self) -> None:
+        if self.latency_s:
+            lat = np.array(self.latency_s) * 1e3
+            print(f"planner_node replanning latency ms: p50 {np.percentile(lat, 50):.3f} "
+                  f"p99 {np.percentile(lat, 99):.3f} over {lat.size}", flush=True)
+
+    # ---- policy --------------------------------------------------------------------------
+
+    def _install(self, skill, where: str, version: int) -> None:
+        self.skill = skill
+        m = skill.meta
+        self.task = make_task(m["task"], **m["task_overrides"])
+        self.version = int(version)
+        self.get_logger().info(f"policy version {self.version} loaded from {where} (task {m['task']}, "
+                               f"replan_every {m['replan_every']})")
+
+    def on_policy(self, msg: UInt8MultiArray) -> None:
+        if self.p["policy_checkpoint"]:
+            return
+        data = bytes(msg.data)
+        try:
+            skill = load_skill(data)
+        except (CheckpointError, ValueError, KeyError, TypeError) as err:
+            self.warn(f"learner/policy: {err}; policy ignored, keeping version {self.version}")
+            return
+        if self.busy:
+            self.pending_payload = data  # hot reload between episodes, never mid-episode
+            return
+        self._install(skill, "learner/policy", _payload_version(data))
+
+    # ---- episodes ------------------------------------------------------------------------
+
+    def _maybe_start(self) -> None:
+        if self.busy or self.skill is None:
+            return
+        if self.p["episodes"] and self.index >= self.p["episodes"]:
+            self.get_logger().info(f"all {self.index} episodes done")
+            raise SystemExit(0)
+        if not (self.cli_reset.service_is_ready() and self.cli_params.service_is_ready()):
+            return
+        if self.pending_payload is not None:
+            data, self.pending_payload = self.pending_payload, None
+            self._install(load_skill(data), "learner/policy", _payload_version(data))
+        self.busy = True
+        m = self.skill.meta
+        self.ep = {
+            "index": self.index, "version": self.version, "obs": {}, "states": {}, "rewards": {},
+            "next_plan": 0, "last_des": None, "starts": [], "done": False,
+            "sampler": SegmentSampler(self.skill.policy, m["horizon"], m["replan_every"], m["append_phase"],
+                                      None if self.p["deterministic"] else self.generator,
+                                      bool(self.p["deterministic"])),
+        }
+        self.index += 1
+        seed = Parameter(name="reset_seed", value=ParameterValue(
+            type=ParameterType.PARAMETER_INTEGER_ARRAY, integer_array_value=[int(self.p["seed"]), self.ep["index"]]))
+        self.cli_params.call_async(SetParameters.Request(parameters=[seed])).add_done_callback(self._after_params)
+
+    def _after_params(self, future) -> None:
+        self.cli_reset.call_async(Trigger.Request()).add_done_callback(self._after_reset)
+
+    def _after_reset(self, future) -> None:
+        reply = future.result()
+        if not reply.success:
+            self.get_logger().error(f"sim/reset refused: {reply.message}; retrying")
+            self.busy = False
+            self.index -= 1
+            return
+        self.episode = convert.parse_episode(reply.message, "sim/reset", "")
+        for k in sorted(set(self.ep["obs"]) & set(self.ep["states"])):
+            self._try_plan(k)
+
+    def on_obs(self, msg) -> None:
+        try:
+            episode, k, data = convert.read_tagged_array(msg, "task/observation", "observation ignored", min_size=2)
+            obs_dim = int(data[1])
+            if data.size < 2 + obs_dim or int(data[0]) != k:
+                raise convert.Rejected(f"task/observation: layout [k, obs_dim, obs..., context...] broken "
+                                       f"(size {data.size}); observation ignored")
+        except convert.Rejected as err:
+            self.warn(str(err))
+            return
+        if not self.busy or (self.episode is not None and episode != self.episode):
+            return
+        self.ep["obs"][k] = (episode, data[2:2 + obs_dim].copy(), data[2 + obs_dim:].copy())
+        self._try_plan(k)
+
+    def on_state(self, msg) -> None:
+        try:
+            s = convert.read_joint_state(msg, "joint_states", self.names, action="state ignored")
+        except convert.Rejected as err:
+            self.warn(str(err))
+            return
+        if not self.busy or (self.episode is not None and s.episode != self.episode):
+            return
+        self.ep["states"][s.stamp_ns // self.task.control_dt_ns] = (s.episode, s.position, s.velocity)
+        self._try_plan(s.stamp_ns // self.task.control_dt_ns)
+
+    def _try_plan(self, k: int) -> None:
+        ep = self.ep
+        if self.episode is None or ep["done"] or k != ep["next_plan"] or k not in ep["obs"] or k not in ep["states"]:
+            return
+        if ep["obs"][k][0] != self.episode or ep["states"][k][0] != self.episode:
+            return
+        t0 = time.perf_counter()
+        m = self.skill.meta
+        _, full, context = ep["obs"][k]
+        x = (context if m["use_context"] else full)[None]
+        weights = ep["sampler"](x)
+        steps = segment_length(k, m["replan_every"], m["horizon"])
+        _, q, qd = ep["states"][k]
+        if m["condition_on_desired"] and ep["last_des"] is not None:
+            q_b, qd_b = ep["last_des"]
+        else:
+            q_b, qd_b = q, qd
+        seg = plan_segment(self.skill.mp, weights, k, q_b[None], qd_b[None], self.task, steps)
+        self.pub_traj.publish(convert.make_trajectory(seg.times_ns, seg.positions[0], seg.velocities[0],
+                                                      self.episode, self.names))
+        self.latency_s.append(time.perf_counter() - t0)
+        ep["last_des"] = (seg.positions[0, -1].copy(), seg.velocities[0, -1].copy())
+        ep["starts"].append(k)
+        ep["next_plan"] = k + steps
+
+    def on_reward(self, msg) -> None:
+        try:
+            episode, k, data = convert.read_tagged_array(msg, "task/reward", "reward ignored", min_size=6)
+        except convert.Rejected as err:
+            self.warn(str(err))
+            return
+        if not self.busy or episode != self.episode or self.ep["done"]:
+            return
+        self.ep["rewards"][k] = data
+        if any(data[2:4]) or data[5]:
+            self._finish(k)
+
+    def _finish(self, last_k: int) -> None:
+        ep = self.ep
+        missing = [k for k in range(last_k + 1) if k not in ep["rewards"]]
+        if missing:
+            self.get_logger().error(f"episode {self.episode}: rewards of steps {missing[:5]} missing; episode dropped")
+        else:
+            rewards = np.array([ep["rewards"][k][1] for k in range(last_k + 1)])
+            bounds = ep["starts"] + [last_k + 1]
+            # The workers' reduction: rewards[start:stop].sum() per segment, segments added in order.
+            seg_returns = np.array([float(rewards[a:min(b, last_k + 1)].sum()) for a, b in zip(bounds[:-1], bounds[1:])])
+            total = 0.0
+            for r in seg_returns:
+                total += r
+            final = ep["rewards"][last_k]
+            meta = {"source": self.source, "sequence": self.sequence, "policy_version": ep["version"],
+                    "episode_index": ep["index"], "episode_return": total, "steps": last_k + 1,
+                    "success": bool(final[4]), "diverged": bool(final[5]),
+                    "deterministic": bool(self.p["deterministic"]),
+                    "final_position_error_m": float(final[6]) if final.size > 6 else None,
+                    "final_rotation_error_rad": float(final[7]) if final.size > 7 else None}
+            self.pub_rec.publish(UInt8MultiArray(data=encode_episode(ep["sampler"].records, ep["starts"],
+                                                                     seg_returns, meta)))
+            self.sequence += 1
+            self.get_logger().info(f"episode {ep['index']} (sim episode {self.episode}) done: return {total!r}, "
+                                   f"policy version {ep['version']}, sequence {meta['sequence']}")
+        ep["done"] = True
+        self.busy = False
+        self.episode = None
+
+
+def _payload_version(data: bytes) -> int:
+    """The policy version (trainer iteration) in a payload that ``load_skill`` already accepted."""
+    n = int.from_bytes(data[:8], "little")
+    return int(json.loads(json.loads(data[8:8 + n])["__metadata__"]["trpl_ros"]).get("iteration", 0))
+
+
+def main(args=None) -> int:
+    try:
+        return common.run(PlannerNode, args)
+    except SystemExit as done:
+        return int(done.code or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
