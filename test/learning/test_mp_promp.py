@@ -104,3 +104,16 @@ def test_huge_finite_params_are_not_mistaken_for_nan():
     mp = ProMP(1, 2, 1.0)
     pos, _ = mp.trajectory(torch.tensor([1e308, 1e308], dtype=F64), torch.tensor([0.0], dtype=F64))
     assert pos.shape == (1, 1)
+
+
+def test_float32_agrees_with_float64():
+    kwargs = dict(num_dof=7, num_basis=5, tau=2.0, num_basis_zero_start=1)
+    mp64, mp32 = ProMP(**kwargs, dtype=F64), ProMP(**kwargs, dtype=torch.float32)
+    params = torch.randn(8, 35, dtype=F64, generator=torch.Generator().manual_seed(4))
+    times = torch.linspace(0.0, 2.0, 50, dtype=F64)
+    pos64, vel64 = mp64.trajectory(params, times)
+    pos32, vel32 = mp32.trajectory(params.float(), times.float())
+    assert pos32.dtype == torch.float32
+    # Normalized basis sums to 1, so |pos| <= max|w|: float32 round-off is a few 1e-7 of that.
+    assert torch.allclose(pos32.double(), pos64, rtol=0.0, atol=1e-5)
+    assert torch.allclose(vel32.double(), vel64, rtol=0.0, atol=1e-4)
