@@ -9,7 +9,8 @@ baseline: the initial policy's evaluation return R0 (seed-averaged; the initial 
   env steps at which each seed first reached the threshold (null: never within the budget),
   wall seconds per 1000 env steps.
 - ``steps_to_threshold_ratio``: median steps-to-threshold of each baseline / that of Vlearn
-  (> 1: Vlearn needs fewer env steps; seeds that never reach it count as infinitely many).
+  (> 1: Vlearn needs fewer env steps; seeds that never reach it count as infinitely many;
+  null where a median is infinite, i.e. the threshold was not reached within the budget).
 
     PYTHONPATH=. python bench/bench_vlearn.py                                  # Panda reach
     PYTHONPATH=. python bench/bench_vlearn.py --env Ant-v5 --budget 1000000    # thesis scale (hours)
@@ -121,10 +122,11 @@ def main() -> None:
             "curve_seed0": seeds[0][1]}))
     for name in args.baselines:
         ratio = medians[name] / medians[args.vlearn] if math.isfinite(medians[args.vlearn]) else None
+        finite = lambda x: x if x is not None and math.isfinite(x) else None  # noqa: E731  (JSON has no inf)
         print(json.dumps({"figure": "steps_to_threshold_ratio", "env": args.env, "baseline": name,
-                          "vlearn": args.vlearn, "baseline_median_steps": medians[name],
-                          "vlearn_median_steps": medians[args.vlearn],
-                          "ratio": ratio if ratio is None or math.isfinite(ratio) else "inf"}))
+                          "vlearn": args.vlearn, "baseline_median_steps": finite(medians[name]),
+                          "vlearn_median_steps": finite(medians[args.vlearn]),
+                          "ratio": finite(ratio) if ratio is None or not math.isinf(ratio) else "inf"}))
 
 
 if __name__ == "__main__":
