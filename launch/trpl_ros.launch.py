@@ -1,0 +1,23 @@
+"""ROS 2 launch file for full ROS installs (``ros2 launch trpl_ros trpl_ros.launch.py``).
+
+Starts sim_node, controller_node and planner_node in one namespace with config/nodes/suite.yaml.
+Where launch / launch_ros are not installed (the PyPI-wheel setup), use ``bringup`` instead: it
+starts the same processes from config/nodes/bringup.yaml.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    share = get_package_share_directory("trpl_ros")
+    params = os.path.join(share, "config", "nodes", "suite.yaml")
+    ns = LaunchConfiguration("namespace")
+    nodes = [Node(package="trpl_ros", executable=name, name=name, namespace=ns, parameters=[params], output="screen")
+             for name in ("sim_node", "controller_node", "planner_node")]
+    return LaunchDescription([DeclareLaunchArgument("namespace", default_value=""), *nodes])
