@@ -24,6 +24,10 @@ CONSOLE_SCRIPTS = [
     "train = trpl_ros.cli.train:main",
     "evaluate = trpl_ros.cli.evaluate:main",
     "report = trpl_ros.cli.report:main",
+    "sim_node = trpl_ros.nodes.sim_node:main",
+    "controller_node = trpl_ros.nodes.controller_node:main",
+    "planner_node = trpl_ros.nodes.planner_node:main",
+    "bringup = trpl_ros.nodes.bringup:main",
 ]
 
 setup(
