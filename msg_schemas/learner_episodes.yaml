@@ -1,11 +1,13 @@
 # One record per episode; bytes are a safetensors file (never pickle), metadata is JSON.
+# transient_local: a learner (or probe) whose subscription matches after a record went out still
+# gets the last 100 records, so none is lost to discovery order; sequence numbers catch the rest.
 name: learner/episodes
 kind: topic
 type: std_msgs/msg/UInt8MultiArray
 publishers: [planner_node]
 subscribers: [learner_node]
 rate: end of each episode
-qos: {reliability: reliable, durability: volatile, history: keep_last, depth: 100}
+qos: {reliability: reliable, durability: transient_local, history: keep_last, depth: 100}
 fields:
   data: {meaning: "safetensors bytes"}
   tensors:

@@ -238,7 +238,7 @@ class PlannerNode(Node):
             self.pub_rec.publish(UInt8MultiArray(data=encode_episode(ep["sampler"].records, ep["starts"],
                                                                      seg_returns, meta)))
             self.sequence += 1
-            self.get_logger().info(f"episode {ep['index']} (sim episode {self.episode}) done: return {total!r}, "
+            self.get_logger().info(f"episode {ep['index']} (sim episode {self.episode}) done: return {float(total)!r}, "
                                    f"policy version {ep['version']}, sequence {meta['sequence']}")
         ep["done"] = True
         self.busy = False

@@ -1,0 +1,291 @@
+"""learner_node: trains MP3 / MP3-BB (TRPL or PPO surrogate) and publishes every new policy.
+
+Two sources of episodes (parameter ``rollouts``):
+
+- ``local`` (the fast path): the MP3 trainer of the learning core collects with its own
+  in-process / worker-pool rollouts (``trpl_ros.cli.mp3_wiring.build_trainer``, exactly what
+  ``train --config`` runs), one iteration per timer tick.
+- ``topic`` (on-policy over ROS): episode records arrive on ``learner/episodes`` from any number
+  of planner stacks. ``EpisodeLedger`` accounts for every record by (source, sequence): accepted
+  once, duplicates ignored, gaps counted as lost, records of an older policy version dropped and
+  counted as stale. When ``episodes_per_iteration`` current-version episodes are in, they are
+  sorted by (source, sequence), laid out as the in-process rollout lays them out
+  (``episode_batch.assemble``) and the same update runs (``mp3_batch`` + ``policy_update``).
+
+After every update the node publishes the policy on ``learner/policy`` (the checkpoint's
+safetensors bytes, transient_local, versioned by the iteration; ``planner_node`` hot-reloads it
+between episodes) and one JSON object on ``learner/metrics``, logs one line, and runs the
+trainer's callbacks: ``progress.csv``, TensorBoard, ``checkpoints/{latest,best}.safetensors``
+in the train CLI's format (``resume`` continues a run exactly like ``train --resume``).
+Nothing is ever unpickled: a record that does not decode costs one log line.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import yaml
+from std_msgs.msg import String, UInt8MultiArray
+
+from trpl_ros.learning.algorithms import policy_update
+from trpl_ros.learning.algorithms.mp3 import mp3_batch
+from trpl_ros.learning.checkpoint import CheckpointError
+from trpl_ros.learning.config import ConfigError, apply_overrides, to_dict
+from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config, read_experiment_yaml
+from trpl_ros.learning.mp3_trainer import MP3Trainer
+from trpl_ros.nodes import common, convert
+from trpl_ros.nodes.episode_batch import Episode, EpisodeLedger, assemble, check_layout
+from trpl_ros.nodes.episode_record import RecordError, decode_episode
+from trpl_ros.sim.tasks import make_task
+from rclpy.node import Node
+
+DEFAULTS = {
+    "config": "config/experiments/mp3bb_reach.yaml",  # MP3 experiment YAML (algorithm.name: mp3)
+    "overrides": [],          # ["key=value", ...] as train --set (e.g. "trainer.samples_per_iteration=8")
+    "rollouts": "local",      # local (in-process rollouts, fast) | topic (episodes from learner/episodes)
+    "resume": "",             # checkpoint to continue from; "auto" = <out_dir>/checkpoints/latest if it exists
+    "out_dir": "",            # run directory; empty = the config's trainer.out_dir
+    "seed": -1,               # -1 = the config's seed
+    "iterations": 0,          # 0 = the config's trainer.iterations
+    "on_done": "exit",        # exit | stay (keep serving the last policy on learner/policy)
+    "executor": "single",
+}
+
+
+class TopicEpisodes:
+    """The trainer's episode source in topic mode: the task's layout only; episodes come over ROS."""
+
+    def __init__(self, cfg):
+        self.task = make_task(cfg.task.name, **cfg.task.overrides)
+
+    def run(self, *args, **kwargs):
+        raise RuntimeError("rollouts: topic: episodes arrive on learner/episodes, the learner does not simulate")
+
+
+def build(params: dict) -> tuple[MP3Trainer, str]:
+    """The trainer the parameters describe (new or resumed) and where it came from (log text)."""
+    if params["rollouts"] not in ("local", "topic"):
+        raise ValueError(f"rollouts: expected 'local' or 'topic', got {params['rollouts']!r}")
+    overrides = [str(o) for o in params["overrides"]]
+    if params["out_dir"]:
+        overrides.append(f"trainer.out_dir={params['out_dir']}")
+    if int(params["seed"]) >= 0:
+        overrides.append(f"seed={int(params['seed'])}")
+    if int(params["iterations"]) > 0:
+        overrides.append(f"trainer.iterations={int(params['iterations'])}")
+    try:
+        if not is_mp3_data(read_experiment_yaml(params["config"])):
+            raise ValueError(f"config: {params['config']} is not an MP3 experiment (algorithm.name: mp3)")
+        cfg = load_mp3_config(params["config"], overrides)
+        resume = params["resume"]
+        if resume == "auto":
+            latest = Path(cfg.trainer.out_dir) / "checkpoints" / "latest.safetensors"
+            resume = str(latest) if latest.is_file() else ""
+        edit = lambda data: apply_overrides(data, overrides)  # noqa: E731  (as train --resume --set)
+        if params["rollouts"] == "local":
+            from trpl_ros.cli import mp3_wiring
+
+            if resume:
+                return mp3_wiring.resume_trainer(resume, edit), f"resumed from {resume}"
+            return mp3_wiring.build_trainer(cfg), f"new run from {params['config']}"
+        if resume:
+            return MP3Trainer.from_checkpoint(resume, TopicEpisodes, config_edit=edit), f"resumed from {resume}"
+        return MP3Trainer(cfg, TopicEpisodes), f"new run from {params['config']}"
+    except (ConfigError, CheckpointError) as err:
+        raise ValueError(str(err)) from None
+
+
+class LearnerNode(Node):
+    def __init__(self):
+        super().__init__("learner_node")
+        self.p = common.params(self, DEFAULTS)
+        self.executor_kind = self.p["executor"]
+        if self.p["on_done"] not in ("exit", "stay"):
+            raise ValueError(f"on_done: expected 'exit' or 'stay', got {self.p['on_done']!r}")
+        self.trainer, origin = build(self.p)
+        t = self.trainer
+        self.topic_mode = self.p["rollouts"] == "topic"
+        self.warn = convert.ThrottledLog(self.get_logger().warning)
+        self.info = convert.ThrottledLog(self.get_logger().info)
+        self.ledger = EpisodeLedger()
+        self.pending: list[Episode] = []
+        self.in_iteration = False
+        self.finished = False
+        self.saved_iteration = t.iteration
+        self.last_update_at = time.monotonic()
+        self.starts = [t.sampler().step_of_call(s) for s in range(t.segments)]
+
+        t.out_dir.mkdir(parents=True, exist_ok=True)
+        (t.out_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(t.cfg), sort_keys=False))
+        for cb in t.callbacks:
+            cb.on_train_start(t)
+        self.pub_policy = common.publisher(self, "learner/policy")
+        self.pub_metrics = common.publisher(self, "learner/metrics")
+        self._publish_policy()
+        self.get_logger().info(
+            f"{origin}: task {t.cfg.task.name}, {'MP3-BB' if t.cfg.black_box else 'MP3'} "
+            f"({t.cfg.algorithm.surrogate}), iteration {t.iteration}/{t.cfg.trainer.iterations}, "
+            f"{t.episodes_per_iteration} episodes ({t.segments} segments each) per iteration, "
+            f"rollouts {self.p['rollouts']}, out_dir {t.out_dir}")
+        if self.topic_mode:
+            common.subscription(self, "learner/episodes", self.on_episode)
+        else:
+            self.create_timer(0.01, self._local_iteration)
+        if t.iteration >= t.cfg.trainer.iterations:
+            self.create_timer(0.01, self._finish)
+
+    def close(self) -> None:
+        t = self.trainer
+        if not self.finished:
+            if self.in_iteration:
+                self.get_logger().info(f"stopped during iteration {t.iteration + 1}; the latest checkpoint "
+                                       f"is iteration {self.saved_iteration}")
+            elif t.iteration > self.saved_iteration:
+                # Between iterations the state is complete: saving it makes resume exact.
+                t.save(t.out_dir / "checkpoints" / "latest.safetensors")
+            for cb in t.callbacks:
+                cb.on_train_end(t)
+        t.close()
+        print(f"learner_node counts: {json.dumps(self.ledger.counts)}", flush=True)
+
+    # ---- publishing ----------------------------------------------------------------------
+
+    def _publish_policy(self) -> None:
+        self.pub_policy.publish(UInt8MultiArray(data=self.trainer.policy_payload()))
+
+    def _after_update(self, metrics: dict) -> None:
+        t = self.trainer
+        stop = False
+        for cb in t.callbacks:
+            stop |= cb.on_iteration_end(t, metrics) is False
+        every = t.cfg.trainer.checkpoint_every
+        if (every and t.iteration % every == 0) or t.iteration == t.cfg.trainer.iterations:
+            self.saved_iteration = t.iteration  # what CheckpointCallback just wrote
+        self._publish_policy()
+        full = {"iteration": t.iteration, "env_steps": t.env_steps, "learner/version": t.iteration, **metrics,
+                **{f"learner/episodes_{k}": v for k, v in self.ledger.counts.items()},
+                "learner/episodes_pending": len(self.pending),
+                "learner/last_sequence": self.ledger.last_sequences()}
+        self.pub_metrics.publish(String(data=json.dumps(_finite(full))))
+        self.get_logger().info(_summary(t, metrics, self.ledger.counts if self.topic_mode else None))
+        if stop or t.iteration >= t.cfg.trainer.iterations:
+            self._finish()
+
+    def _finish(self) -> None:
+        if self.finished:
+            return
+        self.finished = True
+        t = self.trainer
+        if t.iteration > self.saved_iteration:
+            t.save(t.out_dir / "checkpoints" / "latest.safetensors")
+            self.saved_iteration = t.iteration
+        for cb in t.callbacks:
+            cb.on_train_end(t)
+        self.get_logger().info(f"training done at iteration {t.iteration}; checkpoint "
+                               f"{t.out_dir / 'checkpoints' / 'latest.safetensors'}")
+        if self.p["on_done"] == "exit":
+            raise SystemExit(0)
+
+    # ---- local rollouts ------------------------------------------------------------------
+
+    def _local_iteration(self) -> None:
+        if self.finished:
+            return
+        self.in_iteration = True
+        metrics = self.trainer.train_iteration()
+        self.in_iteration = False
+        self._after_update(metrics)
+
+    # ---- episodes over ROS ---------------------------------------------------------------
+
+    def on_episode(self, msg: UInt8MultiArray) -> None:
+        if self.finished:
+            return
+        t = self.trainer
+        try:
+            tensors, meta = decode_episode(bytes(msg.data))
+        except RecordError as err:
+            self.ledger.counts["rejected"] += 1
+            self.warn(f"learner/episodes: {err}; record ignored")
+            return
+        problem = check_layout(tensors, t.policy.obs_dim, t.policy.act_dim, self.starts)
+        verdict, why = self.ledger.admit(meta, t.iteration, problem)
+        if verdict in ("rejected", "duplicate", "ahead") or (why and verdict == "accepted"):
+            self.warn(f"learner/episodes: {why}; record {verdict}")
+        elif verdict in ("stale", "evaluation"):
+            self.info(verdict, f"learner/episodes: {why}; record dropped (on-policy)")
+        if verdict != "accepted":
+            return
+        self.pending.append(Episode(str(meta["source"]), int(meta["sequence"]), tensors, meta))
+        if len(self.pending) >= t.episodes_per_iteration:
+            self._topic_update()
+
+    def _topic_update(self) -> None:
+        t, a = self.trainer, self.trainer.cfg.algorithm
+        n = t.episodes_per_iteration
+        episodes = sorted(self.pending[:n], key=lambda e: (e.source, e.sequence))
+        self.pending = self.pending[n:]
+        t0 = time.perf_counter()
+        sampler = t.sampler()
+        slots = assemble(episodes, sampler)
+        # As in local collection: both normalizers see the iteration's policy inputs first.
+        for rec in sampler.records:
+            t.policy.obs_normalizer.update(rec["obs"])
+            if t.value is not None:
+                t.value.obs_normalizer.update(rec["obs"])
+        batch = mp3_batch(sampler, slots, n, t.value, a.gamma, a.gae_lambda)
+        metrics = policy_update(t.policy, t.value, t.optimizers, batch, a, t.generator)
+        t.iteration += 1
+        t.env_steps += sum(int(e.meta["steps"]) for e in episodes)
+        returns = [float(e.meta["episode_return"]) for e in episodes]
+        metrics.update({"charts/episodes": float(n), "charts/samples": float(len(batch)),
+                        "charts/episodic_return": sum(returns) / n,
+                        "charts/success_rate": sum(bool(e.meta["success"]) for e in episodes) / n,
+                        "time/update_s": time.perf_counter() - t0,
+                        "time/wait_s": t0 - self.last_update_at})
+        for key in ("final_position_error_m", "final_rotation_error_rad"):
+            values = [e.meta.get(key) for e in episodes if e.meta.get(key) is not None]
+            if values:
+                metrics[f"charts/{key}"] = sum(values) / len(values)
+        self.last_update_at = time.perf_counter()
+        self._after_update(metrics)
+
+
+def _finite(obj):
+    """JSON-safe copy: non-finite floats become null (the metrics topic carries strict JSON)."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _summary(t: MP3Trainer, m: dict, counts: dict | None) -> str:
+    """The one log line of an iteration (the progress bar of a process without a terminal)."""
+    parts = [f"iteration {t.iteration}/{t.cfg.trainer.iterations}", f"env steps {t.env_steps}"]
+    if "charts/episodic_return" in m:
+        parts.append(f"return {m['charts/episodic_return']:.4g}")
+    if "charts/success_rate" in m:
+        parts.append(f"success {m['charts/success_rate']:.0%}")
+    if "eval/return_mean" in m:
+        parts.append(f"eval return {m['eval/return_mean']:.4g} success {m.get('eval/success_rate', math.nan):.0%}")
+    for key in ("time/collect_s", "time/update_s"):
+        if key in m:
+            parts.append(f"{key.split('/')[1][:-2]} {m[key]:.2f} s")
+    if counts is not None:
+        parts.append("episodes " + " ".join(f"{k} {v}" for k, v in counts.items()))
+    return ", ".join(parts)
+
+
+def main(args=None) -> int:
+    try:
+        return common.run(LearnerNode, args)
+    except SystemExit as done:
+        return int(done.code or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
