@@ -32,6 +32,27 @@ def test_torque_is_the_pd_plus_gravity_formula(models):
                                    rtol=0, atol=1e-12)
 
 
+def test_the_unchecked_fast_path_gives_the_same_bytes_as_torque(models):
+    """The rollouts' inner loop (PandaSim.advance_tracking) uses _unclipped_torque_into and lets
+    MuJoCo clip; the nodes call torque(). Both must produce identical bytes."""
+    _, pin_model = models
+    controller = PDGravityController(pin_model, *GAINS_DEFAULT)
+    data = pin_model.createData()
+    out, scratch = np.empty(7), np.empty(7)
+    rng = np.random.default_rng(4)
+    saturated = 0
+    for _ in range(500):
+        q, q_des = rng.uniform(Q_MIN, Q_MAX, size=(2, 7))
+        q_des = q + rng.choice([0.01, 1.0]) * (q_des - q)  # small and large errors
+        qd, qd_des = rng.uniform(-3.0, 3.0, size=(2, 7))
+        gravity = pinocchio.computeGeneralizedGravity(pin_model, data, q)
+        controller._unclipped_torque_into(gravity, q, qd, q_des, qd_des, out, scratch)
+        clipped = np.minimum(np.maximum(out, -TAU_MAX), TAU_MAX)
+        assert clipped.tobytes() == controller.torque(q, qd, q_des, qd_des).tobytes()
+        saturated += int(np.any(clipped != out))
+    assert 50 < saturated < 500  # both saturated and unsaturated torques were compared
+
+
 def test_torque_is_pure_and_clipped(models):
     _, pin_model = models
     controller = PDGravityController(pin_model, *GAINS_1KHZ)

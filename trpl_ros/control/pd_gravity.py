@@ -108,6 +108,16 @@ class PDGravityController:
         # Scratch space only: every call recomputes what it reads from it.
         self._data = pin_model.createData()
 
+    @property
+    def pin_model(self) -> pinocchio.Model:
+        """The Pinocchio model g(q) is computed on."""
+        return self._model
+
+    @property
+    def pin_data(self) -> pinocchio.Data:
+        """Scratch data of ``pin_model`` (every call recomputes what it reads from it)."""
+        return self._data
+
     def gravity(self, q) -> np.ndarray:
         """Gravity torques g(q) [7] N m at joint positions ``q`` [7] rad (not clipped)."""
         q = finite_array("q", q, _SHAPE, "[7]")
@@ -123,21 +133,49 @@ class PDGravityController:
         qd, qd_des : array, shape [7]
             Measured and desired joint velocities, rad/s.
         """
-        # Fast path for the control loop: shapes checked here, finiteness once on the
-        # unclipped torque (a NaN or inf in any input makes it non-finite; clipping would
-        # hide an inf), the slow per-argument check only to name the culprit.
+        # Shapes checked here, finiteness once on the unclipped torque (a NaN or inf in any
+        # input makes it non-finite; clipping would hide an inf), the slow per-argument check
+        # only to name the culprit.
         q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
         q_des, qd_des = np.asarray(q_des, dtype=float), np.asarray(qd_des, dtype=float)
         if not (q.shape == qd.shape == q_des.shape == qd_des.shape == _SHAPE):
             self._check_all(q, qd, q_des, qd_des)
-        tau = pinocchio.computeGeneralizedGravity(self._model, self._data, q) \
-            + self.kp * (q_des - q) + self.kd * (qd_des - qd)
+        tau = np.empty(N_JOINTS)
+        self._unclipped_torque_into(
+            pinocchio.computeGeneralizedGravity(self._model, self._data, q), q, qd, q_des, qd_des,
+            tau, np.empty(N_JOINTS),
+        )
         if not math.isfinite(tau.sum()):
             self._check_all(q, qd, q_des, qd_des)
             raise ValueError(f"torque: non-finite result {tau.tolist()} from finite inputs")
         np.minimum(tau, self.tau_max, out=tau)
         np.maximum(tau, -self.tau_max, out=tau)
         return tau
+
+    def _unclipped_torque_into(self, gravity, q, qd, q_des, qd_des, out, scratch) -> None:
+        """``out = gravity + Kp (q_des - q) + Kd (qd_des - qd)``: unchecked and unclipped.
+
+        The arithmetic of ``torque`` (which calls it), for a control loop that has checked its
+        inputs once and lets the actuator limits clip (``PandaSim.advance_tracking``, the
+        rollouts' inner loop): the same floats in the same order, so the node (``torque``) and
+        the rollouts give identical bytes (``test/control/test_pd_gravity.py`` checks it).
+
+        Parameters
+        ----------
+        gravity : array, shape [7]
+            g(q), N m (``pinocchio.computeGeneralizedGravity`` on this controller's model).
+        q, qd, q_des, qd_des : array, shape [7]
+            As in ``torque``; float64, not validated.
+        out, scratch : array, shape [7]
+            float64 buffers, distinct from the inputs: ``out`` receives the torque in N m,
+            ``scratch`` is overwritten.
+        """
+        np.subtract(q_des, q, out=scratch)
+        np.multiply(self.kp, scratch, out=scratch)
+        np.add(gravity, scratch, out=out)
+        np.subtract(qd_des, qd, out=scratch)
+        np.multiply(self.kd, scratch, out=scratch)
+        np.add(out, scratch, out=out)
 
     @staticmethod
     def _check_all(q, qd, q_des, qd_des) -> None:

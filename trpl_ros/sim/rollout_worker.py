@@ -6,7 +6,7 @@ the control loop of the contract for a whole segment:
     q, qd = sim.state(); q_des, qd_des = sampler.sample(t_k)
     tau = controller.torque(q, qd, q_des, qd_des); sim.advance(tau)
 
-then scores the segment's steps in one vectorized call. It draws no random numbers itself
+(``PandaSim.advance_tracking``: that loop's result bit for bit, on a faster path), then scores the segment's steps in one vectorized call. It draws no random numbers itself
 (contexts and goal switches come from the per-episode generator the parent names by seed), so
 which process runs an episode cannot change it. ``serve`` is the process entry point: a loop
 answering ``(method, args)`` requests on a pipe; an exception inside one episode ends that
@@ -131,10 +131,7 @@ class EpisodeWorker:
                 # sample_many evaluates sample's formula elementwise: the same floats, one call.
                 steps = range(step_start, step_start + num_steps)
                 desired_q, desired_qd = sampler.sample_many([task.step_time_s(k) for k in steps])
-                for j in range(num_steps):
-                    q, qd = sim.state()
-                    if sim.advance(controller.torque(q, qd, desired_q[j], desired_qd[j])):
-                        break
+                sim.advance_tracking(controller, desired_q, desired_qd)
             except (ValueError, FloatingPointError) as error:
                 aborted = True
                 self._errors[slot] = out["errors"][i] = f"{type(error).__name__}: {error}"

@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 import pinocchio
 
+from trpl_ros.control import PDGravityController
 from trpl_ros.sim import robot
 from trpl_ros.sim.tasks.base import GoalSchedule, Readings, Task
 
@@ -29,6 +30,13 @@ _BADQPOS = int(mujoco.mjtWarning.mjWARN_BADQPOS)
 _BADQVEL = int(mujoco.mjtWarning.mjWARN_BADQVEL)
 _BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 _BADCTRL = int(mujoco.mjtWarning.mjWARN_BADCTRL)
+# The divergence warnings are adjacent in mjtWarning, so one slice of MjData's counters holds them.
+_DIVERGENCE_WARNINGS = slice(_BADQPOS, _BADCTRL + 1)
+assert sorted((_BADQPOS, _BADQVEL, _BADQACC, _BADCTRL)) == list(range(_BADQPOS, _BADCTRL + 1))
+_HUGE = 1e10
+"""mjMAXVAL: MuJoCo calls a position or velocity "bad" beyond this magnitude."""
+_SUMMABLE = 1e300
+"""Below this magnitude seven torques sum to a finite number (``torque``'s finiteness test)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,6 +117,11 @@ class PandaSim:
         self._view_tip = data.site_xpos[self._tip_site]
         self._view_rot = data.site_xmat[self._tip_site].reshape(3, 3)
         self._view_ctrl = data.ctrl
+        self._view_bad = data.warning.number[_DIVERGENCE_WARNINGS]
+        self._snapshot: mujoco.MjData | None = None  # advance_tracking's rollback point
+        self.fast_path_replays = 0
+        """How often ``advance_tracking`` had to replay a stretch step by step (diagnostics)."""
+        self._scratch = np.empty(7)
         if self._has_box:
             self._view_box_pos = data.qpos[self._box_qpos:self._box_qpos + 3]
             self._view_box_quat = data.qpos[self._box_qpos + 3:self._box_qpos + 7]
@@ -133,7 +146,7 @@ class PandaSim:
         self._diverged = False
         self._schedule: GoalSchedule | None = None
         self._current_goal_step = -1
-        self._switching = False
+        self._next_switch = horizon + 1  # control step at which the goal in force changes next
         self.context: np.ndarray | None = None
 
     # -- episode ---------------------------------------------------------------------------------
@@ -170,7 +183,6 @@ class PandaSim:
         self._tau_ready = 0
         self._diverged = False
         self._current_goal_step = -1
-        self._switching = len(self._schedule.switch_steps) > 1
         self._show_goal(0)
         mujoco.mj_forward(model, data)
         self._tau[0] = 0.0
@@ -282,15 +294,84 @@ class PandaSim:
         # mj_step leaves positions-dependent quantities (site poses) at the pre-step state.
         mujoco.mj_kinematics(model, data)
         self._step_index = k + 1
-        if self._switching:
+        if k + 1 >= self._next_switch:
             self._show_goal(k + 1)
         self._record(k + 1)
         # MuJoCo checks positions, velocities, accelerations and controls inside mj_step; the
         # velocity check here catches a state that went bad in the last physics step.
-        warnings = data.warning.number
-        qd_sq = self._view_qd @ self._view_qd
-        if warnings[_BADQPOS] or warnings[_BADQVEL] or warnings[_BADQACC] or warnings[_BADCTRL] or not math.isfinite(qd_sq):
+        if any(self._view_bad.tolist()) or not math.isfinite(self._view_qd @ self._view_qd):
             self._diverged = True
+        return self._diverged
+
+    def advance_tracking(self, controller: PDGravityController, q_des, qd_des) -> bool:
+        """Track desired states for n control steps with ``controller`` (the rollouts' inner loop).
+
+        The result is exactly that of ::
+
+            for j in range(n):
+                q, qd = self.state()
+                if self.advance(controller.torque(q, qd, q_des[j], qd_des[j])):
+                    break
+
+        (a ``ValueError`` of ``torque`` propagates with the steps before it executed), bit for
+        bit. It runs faster: the steps are first run optimistically, with the control law's
+        arithmetic on preallocated buffers (``PDGravityController._unclipped_torque_into``, the
+        same floats), MuJoCo clamping the torque to its ctrlrange (= TAU_MAX: the same floats
+        as ``torque``'s clipping) and no per-step checks. One check of the whole stretch
+        follows: a MuJoCo divergence warning, a velocity at or beyond MuJoCo's "bad" bound
+        (1e10), or a torque that is non-finite or beyond 1e300 (where ``torque`` could raise)
+        makes it restore the state from before the stretch and run the loop above instead,
+        which then decides exactly where and how the episode ends.
+
+        Parameters
+        ----------
+        controller : PDGravityController
+        q_des, qd_des : array, shape [n, 7]
+            Desired joint positions (rad) and velocities (rad/s) at t_k .. t_{k+n-1}.
+
+        Returns
+        -------
+        bool
+            Whether the simulation diverged (the episode then ends at that step).
+        """
+        q_des = np.asarray(q_des, dtype=float)
+        qd_des = np.asarray(qd_des, dtype=float)
+        if q_des.ndim != 2 or q_des.shape[1] != 7 or qd_des.shape != q_des.shape:
+            raise ValueError(
+                f"q_des, qd_des: expected two arrays of shape [n, 7], got {list(q_des.shape)} and "
+                f"{list(qd_des.shape)}"
+            )
+        k0, n = self._step_index, q_des.shape[0]
+        fast = (
+            isinstance(controller, PDGravityController)
+            and controller.pin_model is self.pin_model  # so its g(q) is the one logged here
+            and np.array_equal(controller.tau_max, robot.TAU_MAX)  # = MuJoCo's ctrlrange
+            and not self._diverged and k0 + n <= self.task.horizon
+            and np.isfinite(q_des).all() and np.isfinite(qd_des).all()
+        )
+        if fast and n:
+            if self._snapshot is None:
+                self._snapshot = mujoco.MjData(self.model)
+            mujoco.mj_copyData(self._snapshot, self.model, self.data)
+            goal_step, next_switch = self._current_goal_step, self._next_switch
+            try:
+                self._run_unchecked(controller, q_des, qd_des)
+                rows = slice(k0 + 1, k0 + n + 1)
+                clean = (not any(self._view_bad.tolist()) and np.abs(self._qd[rows]).max() < _HUGE
+                         and np.abs(self._ctrl[rows]).max() < _SUMMABLE)
+            except Exception:  # e.g. FloatingPointError under np.seterr: the replay raises it in place
+                clean = False
+            if clean:
+                return False
+            # Something went wrong in the stretch: replay it step by step from its start.
+            self.fast_path_replays += 1
+            mujoco.mj_copyData(self.data, self.model, self._snapshot)
+            self._step_index, self._tau_ready = k0, min(self._tau_ready, k0)
+            self._current_goal_step, self._next_switch = goal_step, next_switch
+        for j in range(n):
+            q, qd = self.state()
+            if self.advance(controller.torque(q, qd, q_des[j], qd_des[j])):
+                break
         return self._diverged
 
     def score(self, start: int, stop: int) -> tuple[np.ndarray, dict]:
@@ -344,6 +425,48 @@ class PandaSim:
 
     # -- internals -------------------------------------------------------------------------------
 
+    def _run_unchecked(self, controller: PDGravityController, q_des: np.ndarray, qd_des: np.ndarray) -> None:
+        """``advance(controller.torque(state, desired))`` for each row, without any checks.
+
+        The body of ``advance`` and ``torque`` inlined, on preallocated buffers and views, with
+        the torque left unclipped for MuJoCo to clip; ``advance_tracking`` checks afterwards.
+        """
+        model, data, substeps = self.model, self.data, self._substeps
+        pin_model, pin_data = controller.pin_model, controller.pin_data
+        pd_torque, gravity_of = controller._unclipped_torque_into, pinocchio.computeGeneralizedGravity
+        mj_step, mj_kinematics = mujoco.mj_step, mujoco.mj_kinematics
+        q, qd, ctrl, scratch = self._view_q, self._view_qd, self._view_ctrl, self._scratch
+        tip, rot = self._view_tip, self._view_rot
+        log_q, log_qd, log_tip, log_rot, log_ctrl = self._q, self._qd, self._tip, self._rot, self._ctrl
+        has_box, next_switch = self._has_box, self._next_switch
+        if has_box:
+            box_pos, box_quat, log_box_pos, log_box_quat = (
+                self._view_box_pos, self._view_box_quat, self._box_pos, self._box_quat)
+        k = k0 = self._step_index
+        gravities = []
+        for q_des_k, qd_des_k in zip(q_des, qd_des):
+            # q, qd are the MuJoCo state the log's row k holds, i.e. what state() returns.
+            g = gravity_of(pin_model, pin_data, q)
+            pd_torque(g, q, qd, q_des_k, qd_des_k, ctrl, scratch)
+            gravities.append(g)
+            k += 1
+            log_ctrl[k] = ctrl
+            mj_step(model, data, substeps)
+            mj_kinematics(model, data)
+            if k >= next_switch:
+                self._show_goal(k)
+                next_switch = self._next_switch
+            log_q[k] = q
+            log_qd[k] = qd
+            log_tip[k] = tip
+            log_rot[k] = rot
+            if has_box:
+                log_box_pos[k] = box_pos
+                log_box_quat[k] = box_quat
+        if gravities:
+            self._gravity[k0 + 1:k + 1] = gravities
+        self._step_index = k
+
     def _fill_policy_torques(self) -> None:
         """tau[j] = clip(ctrl[j], -TAU_MAX, TAU_MAX) - g[j] for the steps executed since last time."""
         rows = slice(self._tau_ready + 1, self._step_index + 1)
@@ -368,3 +491,5 @@ class PandaSim:
             self.data.mocap_pos[self._goal_mocap] = goal.pos
             self.data.mocap_quat[self._goal_mocap] = goal.quat
             self._current_goal_step = start
+        later = [s for s in schedule.switch_steps if s > step_index]
+        self._next_switch = later[0] if later else self.task.horizon + 1
