@@ -11,15 +11,25 @@ from rclpy.node import Node
 from trpl_ros.nodes.contract import endpoint
 
 
-def publisher(node: Node, name: str):
-    """A publisher for contract endpoint ``name`` (relative, so the node's namespace applies)."""
+def publisher(node: Node, name: str, topic: str | None = None):
+    """A publisher for contract endpoint ``name`` (relative, so the node's namespace applies);
+    ``topic`` overrides the name (e.g. absolute), keeping the contract's type and QoS."""
     ep = endpoint(name)
-    return node.create_publisher(ep.msg_class(), ep.name, ep.qos.profile())
+    return node.create_publisher(ep.msg_class(), topic or ep.name, ep.qos.profile())
 
 
-def subscription(node: Node, name: str, callback):
+def subscription(node: Node, name: str, callback, topic: str | None = None):
     ep = endpoint(name)
-    return node.create_subscription(ep.msg_class(), ep.name, callback, ep.qos.profile())
+    return node.create_subscription(ep.msg_class(), topic or ep.name, callback, ep.qos.profile())
+
+
+def learner_topic(learner_ns: str, name: str) -> str:
+    """The absolute name of learner endpoint ``name`` when the learner runs in ``learner_ns``:
+    every stack (``/env0``, ``/env1``, ...) talks to the one learner there."""
+    ns = (learner_ns or "/").strip()
+    if not ns.startswith("/"):
+        raise ValueError(f"learner_ns: expected an absolute namespace like '/' or '/lab', got {learner_ns!r}")
+    return f"{ns.rstrip('/')}/{name}"
 
 
 def service(node: Node, name: str, callback):

@@ -47,6 +47,7 @@ class EpisodeLedger:
 
     next_sequence: dict = field(default_factory=dict)
     counts: dict = field(default_factory=lambda: {k: 0 for k in COUNTS})
+    accepted_by_source: dict = field(default_factory=dict)
 
     def admit(self, meta: dict, version: int, problem: str = "") -> tuple[str, str]:
         """Classify a record's ``meta`` (source, sequence, policy_version, deterministic) against
@@ -91,6 +92,7 @@ class EpisodeLedger:
             self.counts["ahead"] += 1
             return "ahead", note or f"policy version {ver} > current {version}"
         self.counts["accepted"] += 1
+        self.accepted_by_source[source] = self.accepted_by_source.get(source, 0) + 1
         return "accepted", note
 
     def last_sequences(self) -> dict[str, int]:

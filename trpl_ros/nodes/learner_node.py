@@ -168,7 +168,8 @@ class LearnerNode(Node):
         full = {"iteration": t.iteration, "env_steps": t.env_steps, "learner/version": t.iteration, **metrics,
                 **{f"learner/episodes_{k}": v for k, v in self.ledger.counts.items()},
                 "learner/episodes_pending": len(self.pending),
-                "learner/last_sequence": self.ledger.last_sequences()}
+                "learner/last_sequence": self.ledger.last_sequences(),
+                "learner/accepted_by_source": dict(sorted(self.ledger.accepted_by_source.items()))}
         self.pub_metrics.publish(String(data=json.dumps(_finite(full))))
         self.get_logger().info(_summary(t, metrics, self.ledger.counts if self.topic_mode else None))
         if stop or t.iteration >= t.cfg.trainer.iterations:

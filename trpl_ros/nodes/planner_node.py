@@ -10,7 +10,9 @@ with the same numpy reduction the rollout workers use; at the episode's end one 
 ``learner/episodes`` (safetensors bytes, msg_schemas/learner_episodes.yaml).
 
 The policy comes from ``policy_checkpoint`` (a checkpoint path) or, when that is empty, from
-``learner/policy``; a new policy is swapped in between episodes, never during one.
+``learner/policy``; a new policy is swapped in between episodes, never during one. The learner
+topics live in ``learner_ns`` (default the root), not in the stack's namespace, so the stacks
+/env0, /env1, ... all feed one learner; records carry the stack's namespace as ``source``.
 """
 
 from __future__ import annotations
@@ -42,6 +44,8 @@ DEFAULTS = {
     "deterministic": False,    # mean weights (evaluation) instead of samples
     "sim_node": "sim_node",    # name of the sim node in this namespace (for its set_parameters)
     "source": "",              # label of this stack in episode records; default the namespace
+    "learner_ns": "/",         # namespace of the learner: learner/episodes and learner/policy are
+                               # <learner_ns>/learner/..., shared by all stacks (/env0, /env1, ...)
     "executor": "single",
 }
 
@@ -65,11 +69,13 @@ class PlannerNode(Node):
         self.latency_s: list[float] = []
 
         self.pub_traj = common.publisher(self, "planner/joint_trajectory")
-        self.pub_rec = common.publisher(self, "learner/episodes")
+        self.pub_rec = common.publisher(self, "learner/episodes",
+                                        common.learner_topic(self.p["learner_ns"], "learner/episodes"))
         common.subscription(self, "task/observation", self.on_obs)
         common.subscription(self, "task/reward", self.on_reward)
         common.subscription(self, "joint_states", self.on_state)
-        common.subscription(self, "learner/policy", self.on_policy)
+        common.subscription(self, "learner/policy", self.on_policy,
+                            common.learner_topic(self.p["learner_ns"], "learner/policy"))
         self.cli_reset = common.client(self, "sim/reset")
         self.cli_params = self.create_client(SetParameters, f"{self.p['sim_node']}/set_parameters")
 

@@ -1,0 +1,161 @@
+"""learner_node as a process: local rollouts with exact resume, and issue 9 tests 3 and 4, the
+full loop in topic mode (sim + controller + planner + learner) for one and two stacks."""
+
+import json
+
+import pytest
+import torch
+from std_msgs.msg import UInt8MultiArray
+
+from nodes_stack import node_cmd, wait_ready
+from trpl_ros.cli.mp3_wiring import build_trainer
+from trpl_ros.learning.checkpoint import load_checkpoint
+from trpl_ros.learning.mp3_config import load_mp3_config
+from trpl_ros.learning.mp3_skill import load_skill
+from trpl_ros.nodes.episode_record import RecordError, decode_episode
+
+pytestmark = pytest.mark.ros
+
+HORIZON = 20
+# Box pushing, 20 steps of 20 ms replanned every 10: 2 segments per episode, 2 episodes per update.
+TOPIC_OVERRIDES = [f"task.overrides={{horizon: {HORIZON}}}", "task.replan_every=10", "task.num_workers=0",
+                   "trainer.samples_per_iteration=4", "algorithm.epochs=2", "algorithm.value_epochs=2",
+                   "trainer.tensorboard=false", "trainer.progress_bar=false", "trainer.checkpoint_every=1"]
+LOCAL_OVERRIDES = ["trainer.samples_per_iteration=4", "trainer.eval_every=0", "algorithm.epochs=5",
+                   "trainer.tensorboard=false", "trainer.progress_bar=false", "trainer.checkpoint_every=1"]
+
+
+def metrics_of(msgs):
+    return [json.loads(m.data) for m in msgs]
+
+
+def decoded(msgs):
+    out = []
+    for m in msgs:
+        try:
+            out.append(decode_episode(bytes(m.data))[1])
+        except RecordError:
+            pass  # the test's own garbage
+    return out
+
+
+@pytest.mark.timeout(120)
+def test_local_rollouts_publish_each_policy_and_resume_exactly(spawn, python, probe, tmp_path, repo_root):
+    config = str(repo_root / "config/experiments/mp3bb_reach.yaml")
+    p = probe()
+    policies = p.record("learner/policy")
+    out = tmp_path / "run"
+    first = spawn("learner1", *node_cmd(python, "learner_node", config=config, overrides=LOCAL_OVERRIDES,
+                                        out_dir=str(out), iterations=2))
+    assert p.spin_until(lambda: first.proc.poll() is not None, 60.0), first.log()
+    assert first.proc.returncode == 0 and "iteration 2/2" in first.log(), first.log()
+    resumed = spawn("learner2", *node_cmd(python, "learner_node", config=config, overrides=LOCAL_OVERRIDES,
+                                          out_dir=str(out), iterations=3, resume="auto"))
+    assert p.spin_until(lambda: resumed.proc.poll() is not None, 60.0), resumed.log()
+    assert resumed.proc.returncode == 0 and "iteration 3/3" in resumed.log(), resumed.log()
+    p.spin_for(0.5)
+
+    # The uninterrupted run in-process, as `train` runs it.
+    cfg = load_mp3_config(config, LOCAL_OVERRIDES + [f"trainer.out_dir={tmp_path / 'ref'}", "trainer.iterations=3"])
+    ref = build_trainer(cfg, default_callbacks=False)
+    for _ in range(3):
+        ref.train_iteration()
+    tensors, meta = load_checkpoint(out / "checkpoints" / "latest.safetensors")
+    assert meta["iteration"] == 3
+    for key, value in ref.state_tensors()[0].items():
+        assert torch.equal(tensors[key], value), key
+    ref.close()
+    # Versions 0, 1, 2 from the first process, then 2 (its start) and 3 from the resumed one; the
+    # last payload is the checkpoint's policy.
+    versions = [load_skill(bytes(m.data)) for m in policies]
+    assert len(versions) >= 4
+    last = versions[-1].policy.state_dict()
+    assert all(torch.equal(v, tensors[f"policy/{k}"]) for k, v in last.items())
+
+
+def stack(spawn, python, ns, seed, task_overrides):
+    tag = ns.strip("/")
+    sim = spawn(f"sim{tag}", *node_cmd(python, "sim_node", task="box_pushing_dense", task_overrides=task_overrides,
+                                      auto_start=False, __ns=ns or "/"))
+    ctrl = spawn(f"ctrl{tag}", *node_cmd(python, "controller_node", task="box_pushing_dense",
+                                        task_overrides=task_overrides, require_trajectory=True, __ns=ns or "/"))
+    planner = spawn(f"planner{tag}", *node_cmd(python, "planner_node", episodes=0, seed=seed, __ns=ns or "/"))
+    return sim, ctrl, planner
+
+
+def assert_every_record_accounted(final, records):
+    """No record lost or counted twice: per source the probe saw 0..last once each, and the
+    learner put each of them in exactly one bucket."""
+    last = final["learner/last_sequence"]
+    for source, n in last.items():
+        seqs = sorted(r["sequence"] for r in records if r["source"] == source and r["sequence"] <= n)
+        assert seqs == list(range(n + 1)), (source, seqs)
+    assert final["learner/episodes_lost"] == 0 and final["learner/episodes_duplicate"] == 0
+    assert final["learner/episodes_before_start"] == 0 and final["learner/episodes_ahead"] == 0
+    buckets = sum(final[f"learner/episodes_{k}"] for k in ("stale", "evaluation")) + final["learner/episodes_pending"]
+    consumed = final["iteration"] * final["charts/episodes"]
+    assert consumed + buckets == sum(n + 1 for n in last.values())
+    assert final["learner/episodes_accepted"] == consumed + final["learner/episodes_pending"]
+
+
+@pytest.mark.timeout(90)
+def test_full_loop_in_topic_mode_advances_policy_versions_and_consumes_every_episode(
+        spawn, python, probe, tmp_path, repo_root):
+    config = str(repo_root / "config/experiments/mp3_box_pushing_dense.yaml")
+    p = probe()
+    metrics_msgs = p.record("learner/metrics")
+    record_msgs = p.record("learner/episodes")
+    learner = spawn("learner", *node_cmd(python, "learner_node", config=config, overrides=TOPIC_OVERRIDES,
+                                         rollouts="topic", out_dir=str(tmp_path / "run"), iterations=3,
+                                         on_done="stay"))
+    sim, ctrl, planner = stack(spawn, python, "", 1, {"horizon": HORIZON})
+    wait_ready(learner, sim, ctrl, planner, timeout_s=60.0)
+    # Garbage bytes on the episode topic: one line, the learner stays up and counts it.
+    p.publish("learner/episodes", UInt8MultiArray(data=b"\x07not a safetensors record"))
+    assert p.spin_until(lambda: any(m["iteration"] == 3 for m in metrics_of(metrics_msgs)), 60.0), \
+        learner.log() + planner.log()
+    assert planner.wait_for_log("policy version 3 loaded from learner/policy", 10.0), planner.log()
+    p.spin_for(0.3)
+
+    metrics = metrics_of(metrics_msgs)
+    final = next(m for m in metrics if m["iteration"] == 3)
+    assert [m["learner/version"] for m in metrics] == [1, 2, 3]
+    assert final["learner/episodes_rejected"] == 1 and learner.log().count("not an episode record") == 1
+    records = decoded(record_msgs)
+    assert_every_record_accounted(final, records)
+    # Versions advance at the planner: its records carry 0, 1, 2, ... in sequence order.
+    in_order = [r["policy_version"] for r in sorted(records, key=lambda r: r["sequence"])]
+    assert in_order == sorted(in_order) and {0, 1, 2} <= set(in_order)
+    for v in (1, 2, 3):
+        assert f"policy version {v} loaded from learner/policy" in planner.log()
+    # The checkpoint is the planner's format and the train CLI's (iteration 3).
+    assert load_skill(str(tmp_path / "run/checkpoints/latest.safetensors")).meta["horizon"] == HORIZON
+    assert load_checkpoint(tmp_path / "run/checkpoints/latest.safetensors")[1]["iteration"] == 3
+    assert learner.alive() and sim.alive() and ctrl.alive() and planner.alive()
+
+
+@pytest.mark.timeout(120)
+def test_two_namespaced_stacks_feed_one_learner(spawn, python, probe, tmp_path, repo_root):
+    config = str(repo_root / "config/experiments/mp3_box_pushing_dense.yaml")
+    p = probe()
+    metrics_msgs = p.record("learner/metrics")
+    record_msgs = p.record("learner/episodes")
+    learner = spawn("learner", *node_cmd(python, "learner_node", config=config, overrides=TOPIC_OVERRIDES,
+                                         rollouts="topic", out_dir=str(tmp_path / "run"), iterations=50,
+                                         on_done="stay"))
+    nodes = [learner]
+    for i, ns in enumerate(("/env0", "/env1")):
+        nodes += stack(spawn, python, ns, i, {"horizon": HORIZON})  # own seeds: different episodes
+    wait_ready(*nodes, timeout_s=80.0)
+
+    def both_fed():
+        got = metrics_of(metrics_msgs)
+        return bool(got) and got[-1]["iteration"] >= 2 and all(
+            got[-1]["learner/accepted_by_source"].get(ns, 0) > 0 for ns in ("/env0", "/env1"))
+
+    assert p.spin_until(both_fed, 60.0), learner.log()
+    p.spin_for(0.3)
+    final = metrics_of(metrics_msgs)[-1]
+    assert set(final["learner/last_sequence"]) == {"/env0", "/env1"}
+    assert_every_record_accounted(final, decoded(record_msgs))
+    assert all(n.alive() for n in nodes)
