@@ -3,7 +3,7 @@ and full covariance, batch x action dimension (issue 5).
 
 Prints one JSON line per figure: median milliseconds over ``--reps`` runs, the fraction of states
 projected, and the ratio to the closed-form Frobenius projection of the same batch, timed in the
-same run (the floor). Goals (2-core CPU): diag KL at 4096 x 17 fwd+bwd < 5 ms; full KL at
+same run, interleaved rep by rep (the floor), and the machine's 1-minute load average. Goals (2-core CPU): diag KL at 4096 x 17 fwd+bwd < 5 ms; full KL at
 512 x 17 fwd < 20 ms.
 
     python bench/bench_projections.py                  # the issue's grid (minutes)
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
 import time
 
@@ -45,21 +46,25 @@ def make_batch(n: int, dim: int, diag: bool, seed: int = 0):
     return mean, cov, old_mean, old_cov
 
 
-def time_ms(kind: str, batch, diag: bool, backward: bool, reps: int,
-            mean_bound: float, cov_bound: float) -> float:
+def time_kinds(kinds, batch, diag: bool, backward: bool, reps: int, mean_bound: float,
+               cov_bound: float) -> dict[str, float]:
+    """Median ms per kind; the kinds take turns within every repetition, so a change of the
+    machine's load during the run hits the figure and its Frobenius floor alike."""
     mean, cov, old_mean, old_cov = batch
     mean = mean.clone().requires_grad_(backward)
     cov = cov.clone().requires_grad_(backward)
-    samples = []
+    samples = {kind: [] for kind in kinds}
     for i in range(reps + 2):
-        start = time.perf_counter()
-        proj_mean, proj_cov = project(kind, mean, cov, old_mean, old_cov, mean_bound, cov_bound, diag=diag)
-        if backward:
-            (proj_mean.sum() + proj_cov.sum()).backward()
-            mean.grad = cov.grad = None
-        if i >= 2:  # two warm-up runs
-            samples.append(time.perf_counter() - start)
-    return 1e3 * statistics.median(samples)
+        for kind in kinds:
+            start = time.perf_counter()
+            proj_mean, proj_cov = project(kind, mean, cov, old_mean, old_cov, mean_bound, cov_bound,
+                                          diag=diag)
+            if backward:
+                (proj_mean.sum() + proj_cov.sum()).backward()
+                mean.grad = cov.grad = None
+            if i >= 2:  # two warm-up runs
+                samples[kind].append(time.perf_counter() - start)
+    return {kind: 1e3 * statistics.median(times) for kind, times in samples.items()}
 
 
 def main() -> None:
@@ -88,17 +93,18 @@ def main() -> None:
             print(json.dumps({**base, "skipped": f"n*d^2 > {MAX_FULL_ENTRIES:g} (memory)"}), flush=True)
             continue
         batch = make_batch(n, dim, diag)
-        floor_ms = time_ms("frob", batch, diag, backward, args.reps, args.mean_bound, args.cov_bound)
-        kinds = ["kl"] if args.goals else ["frob", *[k for k in args.kinds if k != "frob"]]
-        for kind in kinds:
-            ms = floor_ms if kind == "frob" else time_ms(kind, batch, diag, backward, args.reps,
-                                                         args.mean_bound, args.cov_bound)
+        kinds = ["frob", *(["kl"] if args.goals else [k for k in args.kinds if k != "frob"])]
+        times = time_kinds(kinds, batch, diag, backward, args.reps, args.mean_bound, args.cov_bound)
+        floor_ms = times["frob"]
+        for kind in kinds if not args.goals else ["kl"]:
+            ms = times[kind]
             _, _, stats = project_with_stats(kind, *batch, args.mean_bound, args.cov_bound, diag=diag)
             record = {**base, "kind": kind, "ms": round(ms, 3), "frob_ms": round(floor_ms, 3),
                       "ratio_to_frob": round(ms / floor_ms, 3),
                       "cov_projected_fraction": round(stats.cov_projected_fraction, 4),
                       "mean_projected_fraction": round(stats.mean_projected_fraction, 4),
-                      "solver_iterations": stats.solver_iterations}
+                      "solver_iterations": stats.solver_iterations,
+                      "load_avg_1min": round(os.getloadavg()[0], 2)}
             if (n, dim, diag, backward) == (4096, 17, True, True) and kind == "kl":
                 record["goal_ms"] = 5.0
             if (n, dim, diag, backward) == (512, 17, False, False) and kind == "kl":

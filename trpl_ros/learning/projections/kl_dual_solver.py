@@ -12,15 +12,15 @@ the root of ``F(v) = log KL(e^v) - log eps`` is found; with ``k1 = s dKL/ds = 0.
 
     F' = k1 / KL,   F'' = sum(u^2 / t) / KL - F'^2.
 
-Fast path (:func:`solve_dual`). Near the old covariance ``KL ~ s^2 KL(1)``, so ``F`` is nearly
-linear in ``v`` (slope 2 at ``v -> -inf``), and ``v0 = 0.5 log(eps / KL(1))`` is a good start.
-From there a fixed :data:`HALLEY_STEPS` Halley steps (cubic convergence) are taken for every
-state at once: no data-dependent loop, no host synchronisation per step, every elementwise pass
-over a preallocated ``[d, n]`` buffer (the per-state sums then reduce over the leading, slow
-axis, which vectorises along the batch). Each step is clipped into ``[v_lo, 0]``, ``v_lo`` the
-provably feasible end below. Then one exactness guard: ``KL`` is evaluated at the final ``s``
-and a state is accepted if ``|KL / eps - 1| <= GUARD_TOL``. The few that are not (extreme ratios
-where three steps from the first guess do not suffice) are re-solved by the bracketing solver.
+Fast path (:func:`solve_dual`). ``KL(s) = c2 s^2 + O(s^3)`` with ``c2 = sum a^2 / 4``; the first
+guess is the root of the model ``c2 s^2 / (1 + beta s)`` that also matches ``KL(1)``. From there
+a fixed :data:`HALLEY_STEPS` Halley steps (cubic convergence) are taken for every state at once:
+no data-dependent loop, no host synchronisation per step, every elementwise pass over a
+preallocated ``[d, n]`` buffer (the per-state sums then reduce over the leading, slow axis, which
+vectorises along the batch). Each step is clipped into ``[v_lo, 0]``, ``v_lo`` the provably
+feasible end below. Then one exactness guard: ``KL`` is evaluated at the final ``s`` and a state
+is accepted if ``|KL / eps - 1| <= GUARD_TOL``. The few that are not (extreme ratios, where two
+steps from the first guess do not suffice) are re-solved by the bracketing solver.
 
 Safe path (:func:`solve_interpolation`). Safeguarded Newton on ``F`` inside a bracket
 ``[v_lo, 0]`` with ``F(v_lo) <= 0 < F(0)``; every step that would leave it bisects instead.
@@ -38,10 +38,11 @@ from dataclasses import dataclass
 
 import torch
 
-HALLEY_STEPS = 3
-"""Fixed Halley steps of the fast path. From ``v0`` three steps bring ``|F|`` to its rounding
-floor for all but about 1 in 2,000 states of the exactness tests (violations over six orders of
-magnitude); two leave about 1 in 20 unresolved, which the guard would send to the slow path."""
+HALLEY_STEPS = 2
+"""Fixed Halley steps of the fast path. From the rational first guess two steps bring ``|F|``
+below ``GUARD_TOL`` for all but about 1 in 2,000 states of the exactness tests (violations over
+six orders of magnitude; 1 in 100 at eps down to 1e-8 with ratios up to e^6); from the plain
+``sqrt(eps / KL(1))`` guess two steps leave about 1 in 10 unresolved and three 1 in 2,000."""
 GUARD_TOL = 1e-10
 """Accept the fast path's ``s`` where ``|KL(s) / eps - 1| <= GUARD_TOL``. Above the rounding
 floor of ``KL`` (``psi`` cancels to about ``1e-16 / x`` relative, ~1e-12 at ``eps = 1e-8``), far
@@ -70,8 +71,9 @@ class DualSolution:
 
     s: torch.Tensor
     """[n] ``s* = 1 / (1 + eta*)``; exactly 1 for states that were not active."""
-    t: torch.Tensor
-    """[d, n] ``t_i = 1 + s* a_i``, the whitened projected precision over the old one."""
+    inv_t: torch.Tensor
+    """[d, n] ``1 / t_i``, ``t_i = 1 + s* a_i`` the eigenvalues of the whitened projected
+    precision (the projected variance over the old one, for diagonal covariances)."""
     w: torch.Tensor
     """[d, n] ``w_i = a_i / t_i``."""
     sum_w2: torch.Tensor
@@ -142,33 +144,36 @@ def solve_interpolation(ratio: torch.Tensor, bound: torch.Tensor, kl_full: torch
 
 
 class _Workspace:
-    """Preallocated ``[d, n]`` buffers of one solve: in-place passes avoid an allocation (and its
-    page faults) per elementwise op, which costs as much as the op itself at these sizes."""
+    """Three ``[d, n]`` buffers that every pass of one solve writes into: a fresh tensor per
+    elementwise op costs as much again as the op at these sizes (allocation and first-touch page
+    faults), so the solve allocates at most three, fewer if the caller lends its dead ones."""
 
-    def __init__(self, like: torch.Tensor):
-        self.x, self.t, self.rt, self.u, self.lg = (torch.empty_like(like) for _ in range(5))
+    def __init__(self, like: torch.Tensor, spare: tuple[torch.Tensor, ...] = ()):
+        bufs = [b for b in spare if b.shape == like.shape and b.is_contiguous()][:3]
+        self.x, self.y, self.z = bufs + [torch.empty_like(like) for _ in range(3 - len(bufs))]
 
     def evaluate(self, a: torch.Tensor, s: torch.Tensor, curvature: bool
-                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """``KL``, ``k1 = 0.5 sum u^2`` and (``curvature``) ``sum u^2 / t``, all [n], at ``s [n]``.
+                 ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``KL`` [n] at ``s [n]`` and (``curvature``) ``(k1, sum u^2 / t)``, both [n].
 
-        Leaves ``t``, ``1/t`` and ``u`` in the buffers."""
-        x, t, rt, u, lg = self.x, self.t, self.rt, self.u, self.lg
+        Leaves ``x = s a`` in ``x`` and ``1 / t`` in ``z``; ``y`` holds ``u^2 / t`` after a
+        curvature pass."""
+        x, y, z = self.x, self.y, self.z
         torch.mul(a, s, out=x)
-        torch.add(x, 1.0, out=t)
-        torch.reciprocal(t, out=rt)
-        torch.mul(x, rt, out=u)
-        torch.log1p(x, out=lg)
-        kl = 0.5 * (lg.sum(0) - u.sum(0))
-        torch.mul(u, u, out=x)
-        k1 = 0.5 * x.sum(0)
+        torch.log1p(x, out=y)
+        sum_log = y.sum(0)
+        torch.add(x, 1.0, out=z).reciprocal_()
+        u = torch.mul(x, z, out=y)
+        kl = 0.5 * (sum_log - u.sum(0))
         if not curvature:
-            return kl, k1, None
-        return kl, k1, x.mul_(rt).sum(0)
+            return kl, None
+        u2 = u.square_()
+        k1 = 0.5 * u2.sum(0)
+        return kl, (k1, u2.mul_(z).sum(0))
 
 
-def solve_dual(a: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor, active: torch.Tensor
-               ) -> DualSolution:
+def solve_dual(a: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor, active: torch.Tensor,
+               scratch: tuple[torch.Tensor, ...] = ()) -> DualSolution:
     """Fast batched solve of ``KL(s*) = eps`` (module docstring), with the bracketing fallback.
 
     Parameters
@@ -181,15 +186,24 @@ def solve_dual(a: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor, acti
         The unprojected ``KL(1)``.
     active : Tensor, shape [n], bool
         States to project (``KL(1) > eps``); the others get ``s = 1``.
+    scratch : tuple of Tensor, shape [d, n], optional
+        Contiguous buffers the caller no longer needs; the solve writes into them (the returned
+        ``inv_t`` and ``w`` may be two of them).
     """
     tiny = torch.finfo(a.dtype).tiny
+    work = _Workspace(a, scratch)
     log_eps = bound.log()
     zero = torch.zeros_like(bound)
-    lo = (0.5 * (log_eps - a.square().sum(0).clamp_min(tiny).log())).clamp_max(_LOG_HALF)
-    v = torch.maximum((0.5 * (log_eps - kl_full.clamp_min(tiny).log())).clamp_max(0.0), lo)
-    work = _Workspace(a)
+    sum_a2 = torch.mul(a, a, out=work.x).sum(0).clamp_min(tiny)
+    lo = (0.5 * (log_eps - sum_a2.log())).clamp_max(_LOG_HALF)
+    # First guess: the root of m(s) = c2 s^2 / (1 + beta s), which has KL's leading term
+    # c2 s^2 (c2 = sum a^2 / 4) at s -> 0 and its value at s = 1 (beta = c2 / KL(1) - 1 > -1).
+    c2 = 0.25 * sum_a2
+    eps_beta = bound * (c2 / kl_full.clamp_min(tiny) - 1.0)
+    s0 = (eps_beta + (eps_beta.square() + 4.0 * c2 * bound).sqrt()) / (2.0 * c2)
+    v = torch.maximum(s0.log().clamp_max(0.0), lo)
     for _ in range(HALLEY_STEPS):
-        kl, k1, k2 = work.evaluate(a, v.exp(), curvature=True)
+        kl, (k1, k2) = work.evaluate(a, v.exp(), curvature=True)
         kl = kl.clamp_min(tiny)
         f = kl.log() - log_eps
         g1 = k1 / kl
@@ -198,7 +212,7 @@ def solve_dual(a: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor, acti
         shrink = (1.0 - 0.5 * newton * (k2 / kl - g1.square()) / g1).clamp_min(0.5)
         v = torch.minimum(torch.maximum(v - newton / shrink, lo), zero)
     s = torch.where(active, v.exp(), torch.ones_like(v))
-    kl, _, _ = work.evaluate(a, s, curvature=False)
+    kl, _ = work.evaluate(a, s, curvature=False)
     # NaN-safe: a state whose residual is not finite is rejected as well.
     rejected = active & ~((kl.clamp_min(tiny).log() - log_eps).abs() <= GUARD_TOL)
     iterations, unconverged = HALLEY_STEPS, 0
@@ -208,7 +222,7 @@ def solve_dual(a: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor, acti
         s = s.index_put((idx,), s_slow)
         iterations, unconverged = iterations + slow.iterations, slow.unconverged
         work.evaluate(a, s, curvature=False)
-    w = torch.mul(a, work.rt, out=work.x)
-    sum_w2 = w.square().sum(0).clamp_min(tiny)
-    return DualSolution(s=s, t=work.t, w=w, sum_w2=sum_w2,
+    w = torch.mul(a, work.z, out=work.y)
+    sum_w2 = torch.mul(w, w, out=work.x).sum(0).clamp_min(tiny)
+    return DualSolution(s=s, inv_t=work.z, w=w, sum_w2=sum_w2,
                         info=SolverInfo(iterations=iterations, unconverged=unconverged))

@@ -53,9 +53,9 @@ class _DiagKLProjection(torch.autograd.Function):
     """``sigma~^2 = sigma_o^2 / t`` [n, d] from the solved dual; backward as in the module doc."""
 
     @staticmethod
-    def forward(ctx, cov, old_cov, s, t, w, sum_w2, active):
+    def forward(ctx, cov, old_cov, s, inv_t, w, sum_w2, active):
         proj = torch.empty_like(old_cov)
-        torch.div(old_cov, t.mT, out=proj)
+        torch.mul(old_cov, inv_t.mT, out=proj)
         ctx.save_for_backward(cov, proj, s, w, sum_w2, active)
         return proj
 
@@ -64,7 +64,7 @@ class _DiagKLProjection(torch.autograd.Function):
         cov, proj, s, w, sum_w2, active = ctx.saved_tensors
         gp = torch.empty_like(w)
         torch.mul(grad.mT, proj.mT, out=gp)
-        c = torch.where(active, (gp * w).sum(0).neg_() / sum_w2, torch.zeros_like(s))
+        c = torch.where(active, torch.linalg.vecdot(gp, w, dim=0).neg_() / sum_w2, torch.zeros_like(s))
         gp.addcmul_(w, c).mul_(s)
         return torch.div(proj, cov).div_(cov).mul_(gp.mT), None, None, None, None, None, None
 
@@ -77,11 +77,12 @@ def _project_diag(cov: torch.Tensor, old_cov: torch.Tensor, bound: torch.Tensor)
         torch.div(cov.mT, old_cov.mT, out=rho)
         y = rho.sub(1.0)
         # 0.5 sum(y - log1p(y)), the formula of distances.kl_cov_part, so masks agree with it.
-        dist = torch.log1p(y).sub_(y).sum(0).mul_(-0.5)
+        log_rho = torch.log1p(y)
+        dist = log_rho.sub_(y).sum(0).mul_(-0.5)
         mask = dist > bound
         a = y.div_(rho).neg_()  # 1/rho - 1 without the cancellation of 1/rho near 1
-        sol = solve_dual(a, bound, dist, mask)
-    proj = _DiagKLProjection.apply(cov, old_cov, sol.s, sol.t, sol.w, sol.sum_w2, mask)
+        sol = solve_dual(a, bound, dist, mask, scratch=(rho, log_rho))
+    proj = _DiagKLProjection.apply(cov, old_cov, sol.s, sol.inv_t, sol.w, sol.sum_w2, mask)
     return proj, dist, mask, sol.info, sol.s
 
 
