@@ -12,6 +12,8 @@ from trpl_ros.cli.mp3_wiring import build_trainer
 from trpl_ros.learning.checkpoint import load_checkpoint
 from trpl_ros.learning.mp3_config import load_mp3_config
 from trpl_ros.learning.mp3_skill import load_skill
+from trpl_ros.nodes.contract import endpoint
+from trpl_ros.nodes.planner_node import payload_version
 from trpl_ros.nodes.episode_record import RecordError, decode_episode
 
 pytestmark = pytest.mark.ros
@@ -65,20 +67,22 @@ def test_local_rollouts_publish_each_policy_and_resume_exactly(spawn, python, pr
     for key, value in ref.state_tensors()[0].items():
         assert torch.equal(tensors[key], value), key
     ref.close()
-    # Versions 0, 1, 2 from the first process, then 2 (its start) and 3 from the resumed one; the
-    # last payload is the checkpoint's policy.
-    versions = [load_skill(bytes(m.data)) for m in policies]
-    assert len(versions) >= 4
-    last = versions[-1].policy.state_dict()
+    # Each process publishes every version (transient_local, depth 1: a late-matched reader gets
+    # the latest); what arrived is in order and ends with the checkpoint's policy, version 3.
+    versions = [payload_version(bytes(m.data)) for m in policies]
+    assert versions and versions == sorted(versions) and versions[-1] == 3, versions
+    last = load_skill(bytes(policies[-1].data)).policy.state_dict()
     assert all(torch.equal(v, tensors[f"policy/{k}"]) for k, v in last.items())
 
 
-def stack(spawn, python, ns, seed, task_overrides):
+def stack(spawn, python, ns, seed, task_overrides, with_planner=True):
     tag = ns.strip("/")
     sim = spawn(f"sim{tag}", *node_cmd(python, "sim_node", task="box_pushing_dense", task_overrides=task_overrides,
                                       auto_start=False, __ns=ns or "/"))
     ctrl = spawn(f"ctrl{tag}", *node_cmd(python, "controller_node", task="box_pushing_dense",
                                         task_overrides=task_overrides, require_trajectory=True, __ns=ns or "/"))
+    if not with_planner:
+        return sim, ctrl
     planner = spawn(f"planner{tag}", *node_cmd(python, "planner_node", episodes=0, seed=seed, __ns=ns or "/"))
     return sim, ctrl, planner
 
@@ -108,10 +112,14 @@ def test_full_loop_in_topic_mode_advances_policy_versions_and_consumes_every_epi
     learner = spawn("learner", *node_cmd(python, "learner_node", config=config, overrides=TOPIC_OVERRIDES,
                                          rollouts="topic", out_dir=str(tmp_path / "run"), iterations=3,
                                          on_done="stay"))
-    sim, ctrl, planner = stack(spawn, python, "", 1, {"horizon": HORIZON})
-    wait_ready(learner, sim, ctrl, planner, timeout_s=60.0)
+    sim, ctrl = stack(spawn, python, "", 1, {"horizon": HORIZON}, with_planner=False)
+    wait_ready(learner, sim, ctrl, timeout_s=60.0)
     # Garbage bytes on the episode topic: one line, the learner stays up and counts it.
-    p.publish("learner/episodes", UInt8MultiArray(data=b"\x07not a safetensors record"))
+    garbage = p.node.create_publisher(UInt8MultiArray, "learner/episodes", endpoint("learner/episodes").qos.profile())
+    assert p.spin_until(lambda: garbage.get_subscription_count() >= 2, 15.0)  # the learner and the probe
+    garbage.publish(UInt8MultiArray(data=b"\x07not a safetensors record"))
+    assert learner.wait_for_log("not an episode record", 10.0), learner.log()
+    planner = spawn("planner", *node_cmd(python, "planner_node", episodes=0, seed=1))
     assert p.spin_until(lambda: any(m["iteration"] == 3 for m in metrics_of(metrics_msgs)), 60.0), \
         learner.log() + planner.log()
     assert planner.wait_for_log("policy version 3 loaded from learner/policy", 10.0), planner.log()

@@ -203,8 +203,6 @@ class LearnerNode(Node):
     # ---- episodes over ROS ---------------------------------------------------------------
 
     def on_episode(self, msg: UInt8MultiArray) -> None:
-        if self.finished:
-            return
         t = self.trainer
         try:
             tensors, meta = decode_episode(bytes(msg.data))
@@ -212,6 +210,8 @@ class LearnerNode(Node):
             self.ledger.counts["rejected"] += 1
             self.warn(f"learner/episodes: {err}; record ignored")
             return
+        if self.finished:
+            return  # training is over; on_done: stay only serves the last policy
         problem = check_layout(tensors, t.policy.obs_dim, t.policy.act_dim, self.starts)
         verdict, why = self.ledger.admit(meta, t.iteration, problem)
         if verdict in ("rejected", "duplicate", "ahead") or (why and verdict == "accepted"):

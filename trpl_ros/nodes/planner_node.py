@@ -115,7 +115,7 @@ class PlannerNode(Node):
         if self.busy:
             self.pending_payload = data  # hot reload between episodes, never mid-episode
             return
-        self._install(skill, "learner/policy", _payload_version(data))
+        self._install(skill, "learner/policy", payload_version(data))
 
     # ---- episodes ------------------------------------------------------------------------
 
@@ -129,7 +129,7 @@ class PlannerNode(Node):
             return
         if self.pending_payload is not None:
             data, self.pending_payload = self.pending_payload, None
-            self._install(load_skill(data), "learner/policy", _payload_version(data))
+            self._install(load_skill(data), "learner/policy", payload_version(data))
         self.busy = True
         m = self.skill.meta
         self.ep = {
@@ -251,7 +251,7 @@ class PlannerNode(Node):
         self.episode = None
 
 
-def _payload_version(data: bytes) -> int:
+def payload_version(data: bytes) -> int:
     """The policy version (trainer iteration) in a payload that ``load_skill`` already accepted."""
     n = int.from_bytes(data[:8], "little")
     return int(json.loads(json.loads(data[8:8 + n])["__metadata__"]["trpl_ros"]).get("iteration", 0))
