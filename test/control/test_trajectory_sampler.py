@@ -5,6 +5,7 @@ import pytest
 from scipy.interpolate import CubicHermiteSpline
 
 from trpl_ros.control import TrajectorySampler
+from trpl_ros.control.trajectory_sampler import sample_many_batched
 
 
 @pytest.fixture
@@ -89,3 +90,29 @@ def test_bad_input_raises_value_error_naming_the_argument(knots):
         sampler.sample_many([0.1, np.nan])
     with pytest.raises(ValueError, match=r"^ts: expected shape \[n\]"):
         sampler.sample_many(np.zeros((2, 2)))
+
+
+def test_batched_sampling_gives_each_samplers_bytes(knots):
+    """The rollout workers sample all episodes of a segment at once; the nodes use one sampler."""
+    times, _, _ = knots
+    rng = np.random.default_rng(5)
+    positions, velocities = rng.normal(size=(2, 3, 12, 7))
+    # Before, inside, exactly at knots (as the control grid is), at and after the end.
+    ts = np.concatenate([[times[0] - 1.0], times, rng.uniform(times[0], times[-1], 20), [times[-1] + 1.0]])
+    q, qd = sample_many_batched(times, positions, velocities, ts)
+    assert q.shape == qd.shape == (3, ts.size, 7)
+    for b in range(3):
+        sampler = TrajectorySampler(times, positions[b], velocities[b])
+        q_b, qd_b = sampler.sample_many(ts)
+        assert q[b].tobytes() == q_b.tobytes() and qd[b].tobytes() == qd_b.tobytes()
+        for j, t in enumerate(ts):
+            q_t, qd_t = sampler.sample(t)
+            assert q_t.tobytes() == q_b[j].tobytes() and qd_t.tobytes() == qd_b[j].tobytes()
+    with pytest.raises(ValueError, match=r"^velocities: expected shape \[3, 12, 7\]"):
+        sample_many_batched(times, positions, velocities[:2], ts)
+    bad = positions.copy()
+    bad[1, 4, 2] = np.inf
+    with pytest.raises(ValueError, match="^positions: expected finite"):
+        sample_many_batched(times, bad, velocities, ts)
+    with pytest.raises(ValueError, match=r"^positions: expected shape \[n_knots, dof\]"):
+        TrajectorySampler(times, positions, velocities)  # one trajectory per sampler

@@ -22,6 +22,7 @@ import traceback
 import numpy as np
 
 from trpl_ros.control import PDGravityController, TrajectorySampler
+from trpl_ros.control.trajectory_sampler import sample_many_batched
 from trpl_ros.sim import robot
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import make_task
@@ -118,6 +119,13 @@ class EpisodeWorker:
         }
         obs, qs, qds = [], [], []
         task, controller = self.task, self.controller
+        sample_times = [task.step_time_s(k) for k in range(step_start, step_start + num_steps)]
+        try:
+            # All episodes in one vectorized pass; elementwise the floats of each episode's
+            # sampler.sample_many, which is sample(t_k)'s formula (the nodes' path).
+            desired = sample_many_batched(times_s, positions, velocities, sample_times)
+        except (ValueError, FloatingPointError):
+            desired = None  # bad knots somewhere: each episode's own sampler names them below
         for i, slot in enumerate(slots):
             sim = self._sims[slot]
             if sim.step_index != step_start or sim.done or slot in self._errors:
@@ -127,10 +135,11 @@ class EpisodeWorker:
                 )
             aborted = False
             try:
-                sampler = TrajectorySampler(times_s, positions[i], velocities[i])
-                # sample_many evaluates sample's formula elementwise: the same floats, one call.
-                steps = range(step_start, step_start + num_steps)
-                desired_q, desired_qd = sampler.sample_many([task.step_time_s(k) for k in steps])
+                if desired is None:
+                    sampler = TrajectorySampler(times_s, positions[i], velocities[i])
+                    desired_q, desired_qd = sampler.sample_many(sample_times)
+                else:
+                    desired_q, desired_qd = desired[0][i], desired[1][i]
                 sim.advance_tracking(controller, desired_q, desired_qd)
             except (ValueError, FloatingPointError) as error:
                 aborted = True

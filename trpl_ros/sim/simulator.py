@@ -106,6 +106,8 @@ class PandaSim:
             joint = self.model.joint("box_joint")
             self._box_qpos = int(joint.qposadr[0])
             self._box_qvel = int(joint.dofadr[0])
+            if self._box_qpos + 7 > self.model.nq:
+                raise ValueError(f"models: expected the box's free joint in qpos, got address {self._box_qpos}")
         self._start_q = task.start_q(self.pin_model)
         ctrlrange = self.model.actuator_ctrlrange[:7]
         if not (np.array_equal(ctrlrange[:, 1], robot.TAU_MAX) and np.array_equal(ctrlrange[:, 0], -robot.TAU_MAX)
@@ -126,9 +128,12 @@ class PandaSim:
             self._view_box_pos = data.qpos[self._box_qpos:self._box_qpos + 3]
             self._view_box_quat = data.qpos[self._box_qpos + 3:self._box_qpos + 7]
         horizon = task.horizon
-        # Episode log, row j = state at t_j; tau[j] is the policy torque of step j - 1.
-        self._q = np.zeros((horizon + 1, 7))
-        self._qd = np.zeros((horizon + 1, 7))
+        nq = self.model.nq
+        # Episode log, row j = state at t_j; tau[j] is the policy torque of step j - 1. One
+        # row of ``_state`` is [qpos (all nq: arm, then the box's position and quaternion),
+        # arm qvel], so recording a step is two copies, and [q, qd] of a step is one vector.
+        self._state = np.zeros((horizon + 1, nq + 7))
+        self._q, self._qd = self._state[:, :7], self._state[:, nq:]
         self._tau = np.zeros((horizon + 1, 7))
         # Per step: the torque requested (MuJoCo clamps it to ctrlrange = TAU_MAX) and g(q)
         # at the step's start; tau[j] = clip(ctrl[j]) - gravity[j] is filled in lazily, a
@@ -138,8 +143,13 @@ class PandaSim:
         self._tau_ready = 0
         self._tip = np.zeros((horizon + 1, 3))
         self._rot = np.zeros((horizon + 1, 3, 3))
-        self._box_pos = np.zeros((horizon + 1, 3))
-        self._box_quat = np.zeros((horizon + 1, 4))
+        if self._has_box:
+            self._box_pos = self._state[:, self._box_qpos:self._box_qpos + 3]
+            self._box_quat = self._state[:, self._box_qpos + 3:self._box_qpos + 7]
+        # Row views, made once: writing through them is the cheapest copy numpy offers.
+        self._rows_qpos = [row[:nq] for row in self._state]
+        self._rows_qd = [row[nq:] for row in self._state]
+        self._rows_tip, self._rows_rot = list(self._tip), list(self._rot)
         self._rewards = np.zeros(horizon)
         self._scored = 0
         self._step_index = 0
@@ -393,9 +403,12 @@ class PandaSim:
         steps = np.arange(start, stop)
         rows = slice(start + 1, stop + 1)
         self._fill_policy_torques()
+        # Contiguous copies of the log's column blocks: the rewards see the arrays they always saw.
+        block = np.ascontiguousarray
         readings = Readings(
-            self._q[rows], self._qd[rows], self._tau[rows], self._tip[rows], self._rot[rows],
-            self._box_pos[rows] if self._has_box else None, self._box_quat[rows] if self._has_box else None,
+            block(self._q[rows]), block(self._qd[rows]), self._tau[rows], self._tip[rows], self._rot[rows],
+            block(self._box_pos[rows]) if self._has_box else None,
+            block(self._box_quat[rows]) if self._has_box else None,
         )
         goal_pos, goal_quat = self._schedule.arrays(steps)
         rewards, terms = self.task.step_rewards(readings, goal_pos, goal_quat, steps)
@@ -428,44 +441,62 @@ class PandaSim:
     def _run_unchecked(self, controller: PDGravityController, q_des: np.ndarray, qd_des: np.ndarray) -> None:
         """``advance(controller.torque(state, desired))`` for each row, without any checks.
 
-        The body of ``advance`` and ``torque`` inlined, on preallocated buffers and views, with
-        the torque left unclipped for MuJoCo to clip; ``advance_tracking`` checks afterwards.
+        The bodies of ``advance`` and ``torque`` inlined on preallocated buffers and views, the
+        torque left unclipped for MuJoCo to clamp; ``advance_tracking`` checks afterwards.
+        Per step: g(q); the PD terms of [q, qd] (one log row) in two vector operations; tau =
+        (g + Kp e) + Kd e_dot, added as ``torque`` adds them; the physics. The site pose of t_k is recorded after the step's first
+        physics step, whose forward pass computes it (bit-identical to ``mj_kinematics``,
+        which ``advance`` calls after the step), instead of a separate kinematics pass; the
+        requested torques are recomputed for the log once per stretch with the same operations.
         """
         model, data, substeps = self.model, self.data, self._substeps
+        nq, k0, n = model.nq, self._step_index, len(q_des)
         pin_model, pin_data = controller.pin_model, controller.pin_data
-        pd_torque, gravity_of = controller._unclipped_torque_into, pinocchio.computeGeneralizedGravity
-        mj_step, mj_kinematics = mujoco.mj_step, mujoco.mj_kinematics
-        q, qd, ctrl, scratch = self._view_q, self._view_qd, self._view_ctrl, self._scratch
-        tip, rot = self._view_tip, self._view_rot
-        log_q, log_qd, log_tip, log_rot, log_ctrl = self._q, self._qd, self._tip, self._rot, self._ctrl
-        has_box, next_switch = self._has_box, self._next_switch
-        if has_box:
-            box_pos, box_quat, log_box_pos, log_box_quat = (
-                self._view_box_pos, self._view_box_quat, self._box_pos, self._box_quat)
-        k = k0 = self._step_index
+        gravity_of, mj_step = pinocchio.computeGeneralizedGravity, mujoco.mj_step
+        subtract, multiply, add = np.subtract, np.multiply, np.add
+        q, qd, ctrl, qpos, tip, rot = (
+            self._view_q, self._view_qd, self._view_ctrl, data.qpos, self._view_tip, self._view_rot)
+        # desired[j] = [q_des, (unused) box pose, qd_des], aligned with a _state row.
+        desired = np.zeros((n, nq + 7))
+        desired[:, :7], desired[:, nq:] = q_des, qd_des
+        gains = np.zeros(nq + 7)
+        gains[:7], gains[nq:] = controller.kp, controller.kd
+        terms = np.empty(nq + 7)
+        term_p, term_d = terms[:7], terms[nq:]
+        rest = substeps - 1
+        next_switch, k = self._next_switch, k0
         gravities = []
-        for q_des_k, qd_des_k in zip(q_des, qd_des):
-            # q, qd are the MuJoCo state the log's row k holds, i.e. what state() returns.
+        for desired_k, state_k, tip_k, rot_k, qpos_next, qd_next in zip(
+            desired, self._state[k0:], self._rows_tip[k0:], self._rows_rot[k0:],
+            self._rows_qpos[k0 + 1:], self._rows_qd[k0 + 1:],
+        ):
             g = gravity_of(pin_model, pin_data, q)
-            pd_torque(g, q, qd, q_des_k, qd_des_k, ctrl, scratch)
+            subtract(desired_k, state_k, out=terms)  # [q_des - q, 0 - box pose, qd_des - qd]
+            multiply(gains, terms, out=terms)        # [Kp (q_des - q), 0, Kd (qd_des - qd)]
+            add(g, term_p, out=ctrl)
+            add(ctrl, term_d, out=ctrl)
             gravities.append(g)
+            mj_step(model, data)  # its forward pass: the kinematics of t_k
+            tip_k[...] = tip
+            rot_k[...] = rot
+            if rest:
+                mj_step(model, data, rest)
             k += 1
-            log_ctrl[k] = ctrl
-            mj_step(model, data, substeps)
-            mj_kinematics(model, data)
             if k >= next_switch:
                 self._show_goal(k)
                 next_switch = self._next_switch
-            log_q[k] = q
-            log_qd[k] = qd
-            log_tip[k] = tip
-            log_rot[k] = rot
-            if has_box:
-                log_box_pos[k] = box_pos
-                log_box_quat[k] = box_quat
-        if gravities:
-            self._gravity[k0 + 1:k + 1] = gravities
+            qpos_next[...] = qpos
+            qd_next[...] = qd
+        mujoco.mj_kinematics(model, data)  # the site pose of the last state, as advance leaves it
+        self._rows_tip[k][...] = tip
+        self._rows_rot[k][...] = rot
         self._step_index = k
+        rows = slice(k0 + 1, k + 1)
+        self._gravity[rows] = gravities
+        controller._unclipped_torque_into(
+            self._gravity[rows], self._q[k0:k], self._qd[k0:k], q_des, qd_des, self._ctrl[rows],
+            np.empty((n, 7)),
+        )
 
     def _fill_policy_torques(self) -> None:
         """tau[j] = clip(ctrl[j], -TAU_MAX, TAU_MAX) - g[j] for the steps executed since last time."""
@@ -474,13 +505,10 @@ class PandaSim:
         self._tau_ready = self._step_index
 
     def _record(self, row: int) -> None:
-        self._q[row] = self._view_q
-        self._qd[row] = self._view_qd
-        self._tip[row] = self._view_tip
-        self._rot[row] = self._view_rot
-        if self._has_box:
-            self._box_pos[row] = self._view_box_pos
-            self._box_quat[row] = self._view_box_quat
+        self._rows_qpos[row][...] = self.data.qpos
+        self._rows_qd[row][...] = self._view_qd
+        self._rows_tip[row][...] = self._view_tip
+        self._rows_rot[row][...] = self._view_rot
 
     def _show_goal(self, step_index: int) -> None:
         """Move the (contact-free) goal marker when the goal in force changes."""
