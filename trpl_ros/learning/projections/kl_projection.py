@@ -141,11 +141,14 @@ def _project_full(cov, chol_old, bound, chol_new):
         a = rho.reciprocal().sub_(1.0).T.contiguous()
         sol = solve_dual(a, bound, dist.detach(), mask)
         s = sol.s
-    s_mat = _FullWeight.apply(rel, s, rho)[:, None, None]
-    eye = torch.eye(dim, dtype=cov.dtype, device=cov.device)
-    chol_b, _ = torch.linalg.cholesky_ex(s_mat * eye + (1.0 - s_mat) * gram)
+    s_diff = _FullWeight.apply(rel, s, rho)
+    b_mat = gram * (1.0 - s_diff)[:, None, None]
+    b_mat.diagonal(dim1=-2, dim2=-1).add_(s_diff[:, None])  # + s I, one pass over the diagonal
+    chol_b, _ = torch.linalg.cholesky_ex(b_mat)
     factor = torch.linalg.solve_triangular(chol_b.transpose(-1, -2), chol_new, upper=True, left=False)
-    proj = symmetrize(factor @ factor.transpose(-1, -2))
+    # K K^T is symmetric in exact arithmetic (and in every BLAS tried), but not by contract.
+    proj = factor @ factor.transpose(-1, -2)
+    proj = (proj + proj.transpose(-1, -2)).mul_(0.5)
     if ill_any:
         # B is as ill-conditioned as W there: form the value spectrally from the SVD
         # (M = U S V^T, so Sigma~ = L_o U diag(rho / q) U^T L_o^T, exact to rounding), keep the
