@@ -1,3 +1,4 @@
+# The desired (q, qd) the controller tracked for the state at t_k (diagnostics).
 name: controller/desired_state
 kind: topic
 type: sensor_msgs/msg/JointState

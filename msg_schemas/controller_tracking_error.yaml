@@ -1,3 +1,4 @@
+# Desired minus measured (q, qd) at t_k (diagnostics).
 name: controller/tracking_error
 kind: topic
 type: sensor_msgs/msg/JointState

@@ -1,3 +1,4 @@
+# Measured joint positions (rad), velocities (rad/s) and applied torques (N m) at t_k (header.stamp, integer ns); frame_id carries the sim's episode.
 name: joint_states
 kind: topic
 type: sensor_msgs/msg/JointState

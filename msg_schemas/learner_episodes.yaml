@@ -1,6 +1,7 @@
 # One record per episode; bytes are a safetensors file (never pickle), metadata is JSON.
 # transient_local: a learner (or probe) whose subscription matches after a record went out still
 # gets the last 100 records, so none is lost to discovery order; sequence numbers catch the rest.
+# Shared by all stacks: planner_node publishes <learner_ns>/learner/episodes (default /learner/episodes).
 name: learner/episodes
 kind: topic
 type: std_msgs/msg/UInt8MultiArray

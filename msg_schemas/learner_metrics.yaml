@@ -1,3 +1,4 @@
+# One JSON object per policy update: the trainer's metrics plus the learner's episode counts (learner/episodes_accepted, _stale, _lost, _duplicate, ...), learner/last_sequence and learner/accepted_by_source per stack.
 name: learner/metrics
 kind: topic
 type: std_msgs/msg/String

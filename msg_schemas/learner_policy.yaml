@@ -1,3 +1,4 @@
+# The current policy, versioned (metadata iteration = version); transient_local so a late planner gets the latest. Shared by all stacks: planner_node subscribes <learner_ns>/learner/policy (default /learner/policy).
 name: learner/policy
 kind: topic
 type: std_msgs/msg/UInt8MultiArray
@@ -6,4 +7,4 @@ subscribers: [planner_node]
 rate: after every policy update
 qos: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
 fields:
-  data: {meaning: "safetensors bytes of the policy, the same payload as a checkpoint's policy file; metadata 'json' holds version and policy config"}
+  data: {meaning: "safetensors bytes of the policy/* tensors, the same payload as a checkpoint's policy (MP3Trainer.policy_payload); header metadata 'trpl_ros' is JSON with format, iteration (= the version), config and skill (what planner_node rebuilds the MP and policy from)"}

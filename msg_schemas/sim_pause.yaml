@@ -1,3 +1,4 @@
+# Pause (true) or resume (false) the simulation.
 name: sim/pause
 kind: service
 type: std_srvs/srv/SetBool

@@ -1,3 +1,4 @@
+# While paused: advance exactly one control step with the command held for the current state.
 name: sim/step
 kind: service
 type: std_srvs/srv/Trigger

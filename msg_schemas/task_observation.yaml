@@ -1,3 +1,4 @@
+# The task observation and context observation at t_k, labelled episode:<n>/step:<k>.
 name: task/observation
 kind: topic
 type: std_msgs/msg/Float64MultiArray

@@ -1,3 +1,4 @@
+# Reward and end flags of step k (t_k -> t_{k+1}); the last step also carries the final errors.
 name: task/reward
 kind: topic
 type: std_msgs/msg/Float64MultiArray

@@ -23,11 +23,13 @@ def test_two_stacks_and_one_learner_get_namespaced_command_lines(tmp_path):
     (tmp_path / "p.yaml").write_text("{}\n")
     children = plan_children({"stacks": ["/env0", "/env1"], "stack_nodes": ["sim_node", "controller_node"],
                               "shared_nodes": [], "params_file": "p.yaml",
-                              "node_args": {"sim_node": ["-p", "seed:=3"]}}, tmp_path, python="PY")
+                              "node_args": {"sim_node": ["-p", "seed:=3"], "env1/sim_node": ["-p", "seed:=4"]}},
+                             tmp_path, python="PY")
     assert [c.label for c in children] == ["env0/sim_node", "env0/controller_node", "env1/sim_node",
                                           "env1/controller_node"]
     assert children[0].argv == ("PY", "-m", "trpl_ros.nodes.sim_node", "--ros-args", "-r", "__ns:=/env0",
                                 "--params-file", str(tmp_path / "p.yaml"), "-p", "seed:=3")
+    assert children[2].argv[-4:] == ("-p", "seed:=3", "-p", "seed:=4")
 
 
 @pytest.mark.parametrize("config,match", [
@@ -36,6 +38,7 @@ def test_two_stacks_and_one_learner_get_namespaced_command_lines(tmp_path):
     ({"stack_nodes": ["rviz"]}, "expected names from"),
     ({"params_file": "missing.yaml"}, "no such file"),
     ({"colour": 1}, "unknown keys"),
+    ({"node_args": {"env9/sim_node": []}}, "name no node"),
 ])
 def test_bad_bringup_config_names_the_key(config, match, tmp_path):
     with pytest.raises(ValueError, match=match):

@@ -9,7 +9,8 @@ The file names the stacks (namespaces), the nodes each stack runs, the nodes sta
     stack_nodes: [sim_node, controller_node, planner_node]
     shared_nodes: [learner_node]
     params_file: config/nodes/suite.yaml   # relative paths: to this file's folder
-    node_args: {planner_node: ["-p", "episodes:=3"]}   # extra --ros-args per node, optional
+    node_args: {planner_node: ["-p", "episodes:=3"],   # extra --ros-args per node, optional;
+                "env1/planner_node": ["-p", "seed:=1"]}  # a "ns/node" key adds to that child only
 
 Every child's output is printed line by line, prefixed with ``[namespace/node]``. Ctrl-C (or
 SIGTERM) stops all children with SIGINT, then SIGKILL after ``stop_timeout_s``; when one child
@@ -76,9 +77,14 @@ def plan_children(config: dict, config_dir: Path, python: str = sys.executable) 
         argv = [python, "-m", f"trpl_ros.nodes.{node}", "--ros-args", "-r", f"__ns:={ns}"]
         if params_path is not None:
             argv += ["--params-file", str(params_path)]
-        argv += [str(a) for a in extra.get(node, [])]
         label = node if ns == "/" else f"{ns.strip('/')}/{node}"
+        argv += [str(a) for a in extra.get(node, [])]
+        if label != node:
+            argv += [str(a) for a in extra.get(label, [])]
         children.append(Child(label, tuple(argv)))
+    unused = set(extra) - {c.label for c in children} - set(stack_nodes) - set(shared_nodes)
+    if unused:
+        raise ValueError(f"node_args: keys {sorted(unused)} name no node or 'ns/node' child of this config")
     return children
 
 

@@ -55,6 +55,12 @@ class Endpoint:
     fields: dict = field(default_factory=dict, compare=False, hash=False)
     rate: str = ""
     source: str = ""
+    publishers: tuple[str, ...] = ()
+    """Nodes that publish the topic (servers of a service)."""
+    subscribers: tuple[str, ...] = ()
+    """Nodes that subscribe (clients of a service)."""
+    summary: str = field(default="", compare=False)
+    """The schema file's leading comment, one paragraph."""
 
     def msg_class(self):
         """The Python message (or service) class named by ``type`` ("pkg/msg/Name")."""
@@ -62,8 +68,18 @@ class Endpoint:
         return getattr(importlib.import_module(f"{pkg}.{sub}"), cls)
 
 
+def _leading_comment(text: str) -> str:
+    lines = []
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            break
+        lines.append(line.lstrip("#").strip())
+    return " ".join(lines)
+
+
 def _parse(path: Path) -> Endpoint:
-    raw = yaml.safe_load(path.read_text())
+    text = path.read_text()
+    raw = yaml.safe_load(text)
     for key in ("name", "kind", "type"):
         if key not in raw:
             raise ValueError(f"{path.name}: missing key '{key}'")
@@ -83,6 +99,9 @@ def _parse(path: Path) -> Endpoint:
         name=raw["name"], kind=raw["kind"], type=raw["type"], qos=qos,
         joint_names=tuple(raw.get("joint_names", ())), fields=raw.get("fields", {}) or {},
         rate=str(raw.get("rate", "")), source=path.name,
+        publishers=tuple(raw.get("publishers", raw.get("servers", ())) or ()),
+        subscribers=tuple(raw.get("subscribers", raw.get("clients", ())) or ()),
+        summary=_leading_comment(text),
     )
 
 
