@@ -44,12 +44,18 @@ COMMON = ["trainer.progress_bar=false", "trainer.tensorboard=false", "trainer.ev
 
 
 def iqm_ci(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
-    """IQM of ``scores`` [runs] and its 95% percentile-bootstrap CI (rliable's estimator)."""
-    from rliable import library, metrics
+    """IQM of ``scores`` [runs] and its 95% percentile-bootstrap CI over runs.
 
-    est, ci = library.get_interval_estimates({"x": np.asarray(scores, float)[:, None]},
-                                             lambda s: np.array([metrics.aggregate_iqm(s)]), reps=reps)
-    return float(est["x"][0]), float(ci["x"][0, 0]), float(ci["x"][1, 0])
+    rliable's ``aggregate_iqm`` (a 25 % trimmed mean); the bootstrap is written out here
+    because ``rliable.library`` fails to import with the pinned plotting stack.
+    """
+    from rliable import metrics
+
+    scores = np.asarray(scores, float)
+    rng = np.random.default_rng(seed)
+    boot = [metrics.aggregate_iqm(rng.choice(scores, scores.size)[:, None]) for _ in range(reps)]
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return float(metrics.aggregate_iqm(scores[:, None])), float(lo), float(hi)
 
 
 def run(trainer, budget: int) -> dict:
@@ -61,7 +67,9 @@ def run(trainer, budget: int) -> dict:
         metrics = trainer.evaluate()
     finally:
         trainer.close()
-    return {**metrics, "env_steps": trainer.env_steps, "wall_s": time.perf_counter() - t0}
+    result = {**metrics, "env_steps": trainer.env_steps, "wall_s": time.perf_counter() - t0}
+    print(json.dumps({"run": trainer.cfg.name, "seed": trainer.cfg.seed, **result}), file=sys.stderr, flush=True)
+    return result
 
 
 def step_based(config: str, env_id: str, seed: int, budget: int, out: Path, extra=()) -> dict:
