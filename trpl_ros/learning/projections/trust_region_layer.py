@@ -40,7 +40,8 @@ class ProjectionStats:
     """KL only: states whose dual solve hit the iteration cap; they keep a feasible, slightly
     conservative interpolation (the solver's bracket end)."""
     solver_iterations: int
-    """KL only: iterations the batched dual solve needed (0 for closed forms)."""
+    """KL only: iterations of the batched dual solve (0 for closed forms): the fixed Halley
+    steps, plus those of the bracketing solver if the exactness guard sent states there."""
 
     @property
     def mean_projected_fraction(self) -> float:
@@ -162,7 +163,8 @@ def project(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mean: torch.Te
     proj_mean : Tensor, shape [*B, d]
     proj_cov : Tensor, same shape as ``cov``
         In the input dtypes. In float64 the projected distances satisfy the bounds to rounding
-        (mean: relative 1e-12; KL covariance: the solver stops at ``|KL/eps - 1| <= 1e-12``).
+        (mean: relative 1e-12; KL covariance: the solver's guard accepts
+        ``|KL/eps - 1| <= 1e-10``, its bracketing fallback stops at 1e-12).
         States inside a bound keep that part bit-identical; unusable new states (non-finite,
         not SPD) get the old distribution (counted by :func:`project_with_stats`).
     """
