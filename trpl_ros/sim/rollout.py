@@ -318,7 +318,8 @@ class RolloutPool:
                 blocks = self._blocks(episodes)
                 result = _merge(self._call([
                     (w, "run_segment", (episodes[pos].tolist(), k, steps, segment.times_s,
-                                        segment.positions[rows[pos]], segment.velocities[rows[pos]]))
+                                        segment.positions[rows[pos]], segment.velocities[rows[pos]],
+                                        not use_context))
                     for w, pos in blocks
                 ]), blocks, episodes.size)
                 seg_returns[rows] = result["returns"]

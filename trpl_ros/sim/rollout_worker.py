@@ -90,7 +90,8 @@ class EpisodeWorker:
                 out[name].append(getattr(metrics, name))
         return {name: np.array(values) for name, values in out.items()}
 
-    def run_segment(self, slots, step_start: int, num_steps: int, times_s, positions, velocities) -> dict:
+    def run_segment(self, slots, step_start: int, num_steps: int, times_s, positions, velocities,
+                    with_obs: bool = True) -> dict:
         """Run each episode of ``slots`` [A] through one planned segment.
 
         Parameters
@@ -100,11 +101,13 @@ class EpisodeWorker:
             The segment covers control steps step_start .. step_start + num_steps - 1.
         times_s : array, shape [n_knots]
         positions, velocities : array, shape [A, n_knots, 7]
+        with_obs : bool
+            Whether to return the full observations (MP3-BB's policy never sees them).
 
         Returns
         -------
         dict of arrays [A, ...]: ``returns`` (segment return), ``done``, ``diverged``,
-        ``obs``, ``q``, ``qd`` (state at the segment's end), and per finished episode the
+        ``obs`` (if ``with_obs``), ``q``, ``qd`` (state at the segment's end), and per finished episode the
         metrics ``episode_return``, ``success``, ``energy``, ``length``,
         ``final_position_error_m``, ``final_rotation_error_rad``; ``errors`` maps slot
         positions to messages of episodes ended by an exception.
@@ -160,11 +163,14 @@ class EpisodeWorker:
                 out["length"][i] = metrics.length
                 out["final_position_error_m"][i] = metrics.final_position_error_m
                 out["final_rotation_error_rad"][i] = metrics.final_rotation_error_rad
-            obs.append(sim.observation())
+            if with_obs:
+                obs.append(sim.observation())
             q, qd = sim.state()
             qs.append(q)
             qds.append(qd)
-        out["obs"], out["q"], out["qd"] = np.array(obs), np.array(qs), np.array(qds)
+        out["q"], out["qd"] = np.array(qs), np.array(qds)
+        if with_obs:
+            out["obs"] = np.array(obs)
         return out
 
 

@@ -147,6 +147,7 @@ class PandaSim:
             self._box_pos = self._state[:, self._box_qpos:self._box_qpos + 3]
             self._box_quat = self._state[:, self._box_qpos + 3:self._box_qpos + 7]
         # Row views, made once: writing through them is the cheapest copy numpy offers.
+        self._rows_state = list(self._state)
         self._rows_qpos = [row[:nq] for row in self._state]
         self._rows_qd = [row[nq:] for row in self._state]
         self._rows_tip, self._rows_rot = list(self._tip), list(self._rot)
@@ -467,14 +468,14 @@ class PandaSim:
         next_switch, k = self._next_switch, k0
         gravities = []
         for desired_k, state_k, tip_k, rot_k, qpos_next, qd_next in zip(
-            desired, self._state[k0:], self._rows_tip[k0:], self._rows_rot[k0:],
+            list(desired), self._rows_state[k0:], self._rows_tip[k0:], self._rows_rot[k0:],
             self._rows_qpos[k0 + 1:], self._rows_qd[k0 + 1:],
         ):
             g = gravity_of(pin_model, pin_data, q)
-            subtract(desired_k, state_k, out=terms)  # [q_des - q, 0 - box pose, qd_des - qd]
-            multiply(gains, terms, out=terms)        # [Kp (q_des - q), 0, Kd (qd_des - qd)]
-            add(g, term_p, out=ctrl)
-            add(ctrl, term_d, out=ctrl)
+            subtract(desired_k, state_k, terms)  # [q_des - q, 0 - box pose, qd_des - qd]
+            multiply(gains, terms, terms)        # [Kp (q_des - q), 0, Kd (qd_des - qd)]
+            add(g, term_p, ctrl)
+            add(ctrl, term_d, ctrl)
             gravities.append(g)
             mj_step(model, data)  # its forward pass: the kinematics of t_k
             tip_k[...] = tip
