@@ -8,7 +8,7 @@ same run, interleaved rep by rep (the floor), and the machine's 1-minute load av
 
     python bench/bench_projections.py                  # the issue's grid (minutes)
     python bench/bench_projections.py --goals          # only the two goal figures
-    python bench/bench_projections.py --batches 512 4096 --dims 17 --kinds kl
+    python bench/bench_projections.py --batches 512 4096 --dims 17 --kinds kl --covs full
 """
 
 from __future__ import annotations
@@ -75,6 +75,8 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=15)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--goals", action="store_true", help="only the issue's two goal figures")
+    parser.add_argument("--covs", nargs="+", choices=["diag", "full"], default=["diag", "full"],
+                        help="covariance representations of the grid")
     parser.add_argument("--mean-bound", type=float, default=0.03)
     parser.add_argument("--cov-bound", type=float, default=0.005)
     args = parser.parse_args()
@@ -84,8 +86,8 @@ def main() -> None:
     if args.goals:
         configs = [(4096, 17, True, True), (512, 17, False, False)]
     else:
-        configs = [(n, d, diag, bwd) for diag in (True, False) for n in args.batches
-                   for d in args.dims for bwd in (False, True)]
+        configs = [(n, d, diag, bwd) for diag in (True, False) if ("diag" if diag else "full") in args.covs
+                   for n in args.batches for d in args.dims for bwd in (False, True)]
     for n, dim, diag, backward in configs:
         base = {"bench": "projection", "batch": n, "dim": dim, "diag": diag,
                 "pass": "fwd+bwd" if backward else "fwd", "threads": torch.get_num_threads()}
