@@ -136,3 +136,15 @@ def test_bad_arguments_raise_value_error_naming_them():
         project("kl", mean, var, mean, -var, 0.1, 0.1)
     with pytest.raises(ValueError, match="kind"):
         mean_distance(mean, mean, var, True)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("diag", [True, False])
+def test_empty_batch_gives_empty_outputs(kind, diag):
+    """A minibatch can end up with no states of a kind (e.g. after masking): [0, d] in, [0, d] out."""
+    dim = 3
+    mean = torch.zeros(0, dim, dtype=F64)
+    cov = torch.ones(0, dim, dtype=F64) if diag else torch.eye(dim, dtype=F64).expand(0, dim, dim)
+    pm, pc, stats = project_with_stats(kind, mean, cov, mean, cov, 0.1, 0.1, diag=diag)
+    assert pm.shape == mean.shape and pc.shape == cov.shape
+    assert stats.n_states == 0 and stats.cov_projected == 0 and stats.solver_iterations == 0

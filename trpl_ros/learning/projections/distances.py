@@ -103,7 +103,7 @@ def mean_part(kind: str, mean: torch.Tensor, old_mean: torch.Tensor, old_cov: to
 def old_cholesky(old_cov: torch.Tensor, diag: bool, name: str = "old_cov") -> torch.Tensor | None:
     """Cholesky factor of the old covariances (None for diag); raises if one is not SPD."""
     if diag:
-        if not bool(old_cov.amin() > 0) or not bool(torch.isfinite(old_cov.sum())):
+        if not bool((old_cov > 0).all()) or not bool(torch.isfinite(old_cov.sum())):
             raise ValueError(f"{name}: expected positive variances [*B, d]")
         return None
     chol, ok = cholesky(old_cov)
@@ -162,7 +162,7 @@ def cov_distance(kind: str, cov: torch.Tensor, old_cov: torch.Tensor,
         _checks.check_cov("cov", cov, batch_shape, cov.shape[-1], diag)
     cov64, old_cov64 = cov.to(_F64), old_cov.to(_F64)
     chol_old = old_cholesky(old_cov64, diag)
-    if diag and not bool(cov64.amin() > 0):
+    if diag and not bool((cov64 > 0).all()):
         raise ValueError("cov: expected positive variances [*B, d]")
     return cov_part(kind, cov64, old_cov64, chol_old, diag).to(cov.dtype)
 

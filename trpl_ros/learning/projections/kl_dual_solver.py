@@ -192,6 +192,10 @@ def solve_dual(a: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor, acti
     """
     tiny = torch.finfo(a.dtype).tiny
     work = _Workspace(a, scratch)
+    if not bool(active.any()):  # nothing to solve: s* = 1, one pass for the buffers of s = 1
+        s = torch.ones_like(bound)
+        work.evaluate(a, s, curvature=False)
+        return _solution(a, s, work, SolverInfo(iterations=0, unconverged=0))
     log_eps = bound.log()
     zero = torch.zeros_like(bound)
     sum_a2 = torch.mul(a, a, out=work.x).sum(0).clamp_min(tiny)
@@ -222,7 +226,11 @@ def solve_dual(a: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor, acti
         s = s.index_put((idx,), s_slow)
         iterations, unconverged = iterations + slow.iterations, slow.unconverged
         work.evaluate(a, s, curvature=False)
+    return _solution(a, s, work, SolverInfo(iterations=iterations, unconverged=unconverged))
+
+
+def _solution(a: torch.Tensor, s: torch.Tensor, work: _Workspace, info: SolverInfo) -> DualSolution:
+    """Package ``s`` with the buffers of the last evaluation (which was at ``s``)."""
     w = torch.mul(a, work.z, out=work.y)
-    sum_w2 = torch.mul(w, w, out=work.x).sum(0).clamp_min(tiny)
-    return DualSolution(s=s, inv_t=work.z, w=w, sum_w2=sum_w2,
-                        info=SolverInfo(iterations=iterations, unconverged=unconverged))
+    sum_w2 = torch.mul(w, w, out=work.x).sum(0).clamp_min(torch.finfo(a.dtype).tiny)
+    return DualSolution(s=s, inv_t=work.z, w=w, sum_w2=sum_w2, info=info)

@@ -66,7 +66,7 @@ def _finite_rows(*tensors: torch.Tensor) -> torch.Tensor:
     """[n] mask of rows whose entries are all finite (a NaN or inf makes the row sum non-finite)."""
     total = 0.0
     for tensor in tensors:
-        total = total + tensor.reshape(tensor.shape[0], -1).sum(-1)
+        total = total + tensor.flatten(1).sum(-1)
     return torch.isfinite(total)
 
 
