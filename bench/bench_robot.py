@@ -6,6 +6,8 @@ DEFAULT_CONTROL_DT_S / TIMESTEP_S physics steps) and at one control call per phy
 controller's share of a physics step's time (controller call time / decimation over the
 mj_step time; goal: <= 0.25 at the default rate), and the controller call time in
 microseconds. The loop rates are context: the two shares come from the same-run timings.
+All timings are CPU time of this process (``time.process_time``), best of five interleaved
+rounds: the machine is shared, and wall time would charge other processes' work to each loop.
 
     PYTHONPATH=. python bench/bench_robot.py [--seconds 2.0]
 """
@@ -31,12 +33,12 @@ def _steps_per_second(mj_model, data, controller, decimation, n_steps, hold_torq
     data.ctrl[:] = hold_torque
     mujoco.mj_forward(mj_model, data)
     zeros = np.zeros(7)
-    start = time.perf_counter()
+    start = time.process_time()
     for k in range(n_steps):
         if controller is not None and k % decimation == 0:
             data.ctrl[:] = controller.torque(data.qpos[:7], data.qvel[:7], HOME_Q, zeros)
         mujoco.mj_step(mj_model, data)
-    return n_steps / (time.perf_counter() - start)
+    return n_steps / (time.process_time() - start)
 
 
 def main() -> None:
@@ -61,10 +63,10 @@ def main() -> None:
                 mj_model, data, controller, default_decimation, n_steps, hold))
             every_step = max(every_step, _steps_per_second(
                 mj_model, data, controller, 1, n_steps, hold))
-            start = time.perf_counter()
+            start = time.process_time()
             for _ in range(n_steps // 2):
                 controller.torque(HOME_Q, zeros, HOME_Q, zeros)
-            call_us = min(call_us, (time.perf_counter() - start) / (n_steps // 2) * 1e6)
+            call_us = min(call_us, (time.process_time() - start) / (n_steps // 2) * 1e6)
         step_us = 1e6 / raw
         figures = [
             ("mj_step_rate", raw, "steps/s", None),

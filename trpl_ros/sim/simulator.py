@@ -7,6 +7,9 @@ torque as a zero-order hold for one control period (``task.substeps`` physics st
 step: ``advance`` (physics, and the readings recorded into the episode log) every control step,
 then ``score(k0, k1)`` once per segment, which evaluates the task's vectorized reward on the
 logged rows; ``step`` is exactly ``advance`` followed by ``score`` of that one step.
+``advance_tracking(controller, q_des, qd_des)`` is the rollouts' inner loop (``advance`` of
+``controller.torque`` per step, bit for bit): it runs a stretch optimistically on preallocated
+buffers and replays it step by step when a check of the stretch finds anything amiss.
 
 Divergence: MuJoCo flags a NaN/inf/huge position, velocity, acceleration or control with a
 warning (and resets the state). Any such warning, or a non-finite state, marks the step as
