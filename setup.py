@@ -27,6 +27,7 @@ CONSOLE_SCRIPTS = [
     "sim_node = trpl_ros.nodes.sim_node:main",
     "controller_node = trpl_ros.nodes.controller_node:main",
     "planner_node = trpl_ros.nodes.planner_node:main",
+    "learner_node = trpl_ros.nodes.learner_node:main",
     "bringup = trpl_ros.nodes.bringup:main",
 ]
 
