@@ -144,32 +144,29 @@ def solve_interpolation(ratio: torch.Tensor, bound: torch.Tensor, kl_full: torch
 
 
 class _Workspace:
-    """Three ``[d, n]`` buffers that every pass of one solve writes into: a fresh tensor per
-    elementwise op costs as much again as the op at these sizes (allocation and first-touch page
-    faults), so the solve allocates at most three, fewer if the caller lends its dead ones."""
+    """The two ``[d, n]`` buffers every pass of one solve writes into. A fresh tensor per
+    elementwise op costs about as much again as the op (allocation, first-touch page faults), and
+    a third buffer pushes the working set (with ``a``) out of a 2 MB L2 at 4,096 x 17, which
+    slows every pass by a fifth; so the solve uses two, borrowed from the caller if it can."""
 
     def __init__(self, like: torch.Tensor, spare: tuple[torch.Tensor, ...] = ()):
-        bufs = [b for b in spare if b.shape == like.shape and b.is_contiguous()][:3]
-        self.x, self.y, self.z = bufs + [torch.empty_like(like) for _ in range(3 - len(bufs))]
+        bufs = [b for b in spare if b.shape == like.shape and b.is_contiguous()][:2]
+        self.x, self.y = bufs + [torch.empty_like(like) for _ in range(2 - len(bufs))]
 
     def evaluate(self, a: torch.Tensor, s: torch.Tensor, curvature: bool
-                 ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """``KL`` [n] at ``s [n]`` and (``curvature``) ``(k1, sum u^2 / t)``, both [n].
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """``KL``, ``sum u^2`` and (``curvature``) ``sum u^2 / t``, all [n], at ``s [n]``.
 
-        Leaves ``x = s a`` in ``x`` and ``1 / t`` in ``z``; ``y`` holds ``u^2 / t`` after a
-        curvature pass."""
-        x, y, z = self.x, self.y, self.z
+        Leaves ``1 / t`` in ``y`` and ``u^2`` (``curvature``: ``u^2 / t``) in ``x``."""
+        x, y = self.x, self.y
         torch.mul(a, s, out=x)
-        torch.log1p(x, out=y)
-        sum_log = y.sum(0)
-        torch.add(x, 1.0, out=z).reciprocal_()
-        u = torch.mul(x, z, out=y)
+        sum_log = torch.log1p(x, out=y).sum(0)
+        inv_t = torch.add(x, 1.0, out=y).reciprocal_()
+        u = x.mul_(inv_t)
         kl = 0.5 * (sum_log - u.sum(0))
-        if not curvature:
-            return kl, None
         u2 = u.square_()
-        k1 = 0.5 * u2.sum(0)
-        return kl, (k1, u2.mul_(z).sum(0))
+        sum_u2 = u2.sum(0)
+        return kl, sum_u2, (u2.mul_(inv_t).sum(0) if curvature else None)
 
 
 def solve_dual(a: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor, active: torch.Tensor,
@@ -187,15 +184,15 @@ def solve_dual(a: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor, acti
     active : Tensor, shape [n], bool
         States to project (``KL(1) > eps``); the others get ``s = 1``.
     scratch : tuple of Tensor, shape [d, n], optional
-        Contiguous buffers the caller no longer needs; the solve writes into them (the returned
-        ``inv_t`` and ``w`` may be two of them).
+        Contiguous buffers the caller no longer needs; the solve writes into two of them, and
+        returns them as ``w`` and ``inv_t``.
     """
     tiny = torch.finfo(a.dtype).tiny
     work = _Workspace(a, scratch)
     if not bool(active.any()):  # nothing to solve: s* = 1, one pass for the buffers of s = 1
         s = torch.ones_like(bound)
-        work.evaluate(a, s, curvature=False)
-        return _solution(a, s, work, SolverInfo(iterations=0, unconverged=0))
+        _, sum_u2, _ = work.evaluate(a, s, curvature=False)
+        return _solution(a, s, sum_u2, work, SolverInfo(iterations=0, unconverged=0))
     log_eps = bound.log()
     zero = torch.zeros_like(bound)
     sum_a2 = torch.mul(a, a, out=work.x).sum(0).clamp_min(tiny)
@@ -207,8 +204,9 @@ def solve_dual(a: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor, acti
     s0 = (eps_beta + (eps_beta.square() + 4.0 * c2 * bound).sqrt()) / (2.0 * c2)
     v = torch.maximum(s0.log().clamp_max(0.0), lo)
     for _ in range(HALLEY_STEPS):
-        kl, (k1, k2) = work.evaluate(a, v.exp(), curvature=True)
+        kl, sum_u2, k2 = work.evaluate(a, v.exp(), curvature=True)
         kl = kl.clamp_min(tiny)
+        k1 = 0.5 * sum_u2
         f = kl.log() - log_eps
         g1 = k1 / kl
         newton = f / g1
@@ -216,7 +214,7 @@ def solve_dual(a: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor, acti
         shrink = (1.0 - 0.5 * newton * (k2 / kl - g1.square()) / g1).clamp_min(0.5)
         v = torch.minimum(torch.maximum(v - newton / shrink, lo), zero)
     s = torch.where(active, v.exp(), torch.ones_like(v))
-    kl, _ = work.evaluate(a, s, curvature=False)
+    kl, sum_u2, _ = work.evaluate(a, s, curvature=False)
     # NaN-safe: a state whose residual is not finite is rejected as well.
     rejected = active & ~((kl.clamp_min(tiny).log() - log_eps).abs() <= GUARD_TOL)
     iterations, unconverged = HALLEY_STEPS, 0
@@ -225,12 +223,14 @@ def solve_dual(a: torch.Tensor, bound: torch.Tensor, kl_full: torch.Tensor, acti
         s_slow, slow = solve_interpolation(a[:, idx].T + 1.0, bound[idx], kl_full[idx])
         s = s.index_put((idx,), s_slow)
         iterations, unconverged = iterations + slow.iterations, slow.unconverged
-        work.evaluate(a, s, curvature=False)
-    return _solution(a, s, work, SolverInfo(iterations=iterations, unconverged=unconverged))
+        _, sum_u2, _ = work.evaluate(a, s, curvature=False)
+    return _solution(a, s, sum_u2, work, SolverInfo(iterations=iterations, unconverged=unconverged))
 
 
-def _solution(a: torch.Tensor, s: torch.Tensor, work: _Workspace, info: SolverInfo) -> DualSolution:
-    """Package ``s`` with the buffers of the last evaluation (which was at ``s``)."""
-    w = torch.mul(a, work.z, out=work.y)
-    sum_w2 = torch.mul(w, w, out=work.x).sum(0).clamp_min(torch.finfo(a.dtype).tiny)
-    return DualSolution(s=s, inv_t=work.z, w=w, sum_w2=sum_w2, info=info)
+def _solution(a: torch.Tensor, s: torch.Tensor, sum_u2: torch.Tensor, work: _Workspace,
+              info: SolverInfo) -> DualSolution:
+    """Package ``s`` with the buffers of the last evaluation (which was at ``s``); ``w = u / s``,
+    so ``sum w^2 = sum u^2 / s^2`` comes without another pass."""
+    w = torch.mul(a, work.y, out=work.x)
+    sum_w2 = (sum_u2 / s.square()).clamp_min(torch.finfo(a.dtype).tiny)
+    return DualSolution(s=s, inv_t=work.y, w=w, sum_w2=sum_w2, info=info)
