@@ -165,7 +165,8 @@ def plot_rod_tip_path(tip: np.ndarray, goal: np.ndarray, path: str | Path, box: 
     if box is not None:
         ax.plot(*np.asarray(box).T, "-", color="tab:brown", label="box")
     pts = np.concatenate([tip, goals] + ([np.asarray(box)] if box is not None else []))
-    centre, half = pts.mean(0), max(float(np.ptp(pts, 0).max()) / 2, 0.05)
+    lo, hi = pts.min(0), pts.max(0)
+    centre, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2 * 1.1, 0.05)
     ax.set_xlim(centre[0] - half, centre[0] + half)
     ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_zlim(centre[2] - half, centre[2] + half)

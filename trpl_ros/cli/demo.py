@@ -534,7 +534,9 @@ def write_artifacts(run_dir: Path, checkpoint: Path, traces: dict, rows: list[di
                             "episode_return": trace.episode_return, "energy": art.policy_energy(pin_model, trace),
                             "final_position_error_m": replay["final_position_error_m"],
                             "final_rotation_error_rad": replay["final_rotation_error_rad"], "steps": trace.steps})
-    summary = {"task": task.name, **art.summarize(figures), "stacks": len(namespaces)}
+    k = skill.get("replan_every")
+    method = "MP3-BB" if k is None else f"MP3 (replanning every {k} steps)"
+    summary = {"method": method, "task": task.name, **art.summarize(figures), "stacks": len(namespaces)}
     notes.append(f"Final errors come from replaying each episode's recorded joint_commands in an in-process "
                  f"PandaSim reset like the sim node (no topic carries the state after the last step); "
                  f"largest replay-vs-node difference (return, relative; joint positions, rad): {mismatch:.2g}.")
@@ -553,7 +555,7 @@ def write_artifacts(run_dir: Path, checkpoint: Path, traces: dict, rows: list[di
                           box=art.box_positions(task.name, first.observations), title=title)
     files["rod-tip path with the goal"] = "rod_tip_path.png"
     if rows:
-        art.plot_learning_curve(rows, run_dir / "learning_curve.png", title=f"MP3-BB on {task.name}")
+        art.plot_learning_curve(rows, run_dir / "learning_curve.png", title=f"{method} on {task.name}")
         files["learning curve"] = "learning_curve.png"
         (run_dir / "learning_curve.json").write_text(json.dumps(rows))
     bag = write_bag(run_dir / "episodes_bag", flat, sim_episodes=[t.index for t in flat], rod_tips=tips, goals=goals)
@@ -588,7 +590,7 @@ def print_summary(summary: dict, namespaces: list[str]) -> None:
     ok = round(summary["success_rate"] * n)
     stacks = f"{len(namespaces)} stack{'s' if len(namespaces) > 1 else ''}"
     lines = [
-        f"trpl_ros demo: MP3-BB on {summary['task']}, {n} evaluation episodes through sim_node + controller_node + "
+        f"trpl_ros demo: {summary['method']} on {summary['task']}, {n} evaluation episodes through sim_node + controller_node + "
         f"planner_node (lockstep, {stacks})",
         f"  success rate      {summary['success_rate']:.2f} ({ok}/{n})",
         f"  mean final error  {summary['mean_final_error_m'] * 1e3:.1f} mm",
