@@ -74,7 +74,7 @@ def test_console_script_targets_import(colcon_install):
 def test_share_folders_installed(colcon_install):
     share = colcon_install / "share" / "trpl_ros"
     for folder in ("config", "msg_schemas", "launch"):
-        files = [p for p in (REPO / folder).rglob("*") if p.is_file()]
+        files = [p for p in (REPO / folder).rglob("*") if p.is_file() and "__pycache__" not in p.parts]
         for f in files:
             assert (share / f.relative_to(REPO)).is_file(), f"{f.relative_to(REPO)} not installed"
     marker = colcon_install / "share" / "ament_index" / "resource_index" / "packages" / "trpl_ros"
