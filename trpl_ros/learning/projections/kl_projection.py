@@ -138,7 +138,7 @@ def _project_full(cov, chol_old, bound, chol_new):
             rho[ill] = sing_ill.square().flip(-1)
             vecs_ill = vecs_ill.flip(-1)
         rho = rho.clamp_min(torch.finfo(cov.dtype).tiny)
-        a = rho.reciprocal().sub_(1.0).T.contiguous()
+        a = torch.sub(1.0, rho).div_(rho).T.contiguous()  # 1/rho - 1, no cancellation near 1
         sol = solve_dual(a, bound, dist.detach(), mask)
         s = sol.s
     s_diff = _FullWeight.apply(rel, s, rho)
