@@ -15,9 +15,9 @@ the root of ``F(v) = log KL(e^v) - log eps`` is found; with ``k1 = s dKL/ds = 0.
 Fast path (:func:`solve_dual`). ``KL(s) = c2 s^2 + O(s^3)`` with ``c2 = sum a^2 / 4``; the first
 guess is the root of the model ``c2 s^2 / (1 + beta s)`` that also matches ``KL(1)``. From there
 a fixed :data:`HALLEY_STEPS` Halley steps (cubic convergence) are taken for every state at once:
-no data-dependent loop, no host synchronisation per step, every elementwise pass over a
-preallocated ``[d, n]`` buffer (the per-state sums then reduce over the leading, slow axis, which
-vectorises along the batch). Each step is clipped into ``[v_lo, 0]``, ``v_lo`` the provably
+no data-dependent loop, no host synchronisation per step, every elementwise pass in place over
+one of two reused ``[d, n]`` buffers (the per-state sums then reduce over the leading, slow
+axis, which vectorises along the batch). Each step is clipped into ``[v_lo, 0]``, ``v_lo`` the provably
 feasible end below. Then one exactness guard: ``KL`` is evaluated at the final ``s`` and a state
 is accepted if ``|KL / eps - 1| <= GUARD_TOL``. The few that are not (extreme ratios, where two
 steps from the first guess do not suffice) are re-solved by the bracketing solver.
