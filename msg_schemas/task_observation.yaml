@@ -4,7 +4,7 @@ kind: topic
 type: std_msgs/msg/Float64MultiArray
 publishers: [sim_node]
 subscribers: [planner_node]
-rate: every control step, published before joint_states of the same step
+rate: every control step, published right after joint_states of the same step
 qos: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
 fields:
   layout.dim: {meaning: "one dim labelled 'episode:<n>/step:<k>' with size = len(data)"}

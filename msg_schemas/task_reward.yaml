@@ -4,7 +4,7 @@ kind: topic
 type: std_msgs/msg/Float64MultiArray
 publishers: [sim_node]
 subscribers: [planner_node]
-rate: after every control step, before the observation of the next step
+rate: after every control step, right after the state of the next step (or alone at the episode end)
 qos: {reliability: reliable, durability: volatile, history: keep_last, depth: 100}
 fields:
   layout.dim: {meaning: "one dim labelled 'episode:<n>/step:<k>' (k = index of the step taken)"}

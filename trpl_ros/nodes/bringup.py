@@ -96,6 +96,7 @@ class Supervisor:
         self.stop_timeout_s = stop_timeout_s
         self.out = out
         self.procs: list[tuple[Child, subprocess.Popen]] = []
+        self.pumps: list[threading.Thread] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
 
@@ -117,7 +118,9 @@ class Supervisor:
             proc = subprocess.Popen(child.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
                                     start_new_session=True)
             self.procs.append((child, proc))
-            threading.Thread(target=self._pump, args=(child, proc), daemon=True).start()
+            pump = threading.Thread(target=self._pump, args=(child, proc), daemon=True)
+            pump.start()
+            self.pumps.append(pump)
             self._print(f"[bringup] started {child.label} (pid {proc.pid})")
         rc = 0
         while not self._stop.is_set():
@@ -151,6 +154,8 @@ class Supervisor:
                 except ProcessLookupError:
                     pass
                 proc.wait()
+        for pump in self.pumps:  # a child's last lines (its shutdown report) come after its exit
+            pump.join(timeout=2.0)
         self._print("[bringup] all nodes stopped")
 
 

@@ -9,6 +9,8 @@ Times are integer nanoseconds (``builtin_interfaces/Time`` sec + nanosec) end to
 
 from __future__ import annotations
 
+import array
+
 import math
 import time
 from dataclasses import dataclass
@@ -122,6 +124,12 @@ def read_joint_state(msg: JointState, topic: str, expected_names, fields=("posit
     return JointSample(stamp_to_ns(msg.header.stamp), episode, **out)
 
 
+def _doubles(values) -> array.array:
+    """A float64 sequence field value: array('d') from the contiguous float64 bytes (no per-element
+    Python floats and type checks, the message path's largest cost after DDS)."""
+    return array.array("d", np.ascontiguousarray(values, dtype=np.float64).tobytes())
+
+
 def make_joint_state(stamp_ns: int, episode: int, names, position=None, velocity=None, effort=None) -> JointState:
     """A JointState in contract order; absent fields stay empty. Arrays are [dof] in rad, rad/s, N m."""
     msg = JointState()
@@ -129,11 +137,11 @@ def make_joint_state(stamp_ns: int, episode: int, names, position=None, velocity
     msg.header.frame_id = episode_tag(episode)
     msg.name = list(names)
     if position is not None:
-        msg.position = [float(v) for v in position]
+        msg.position = _doubles(position)
     if velocity is not None:
-        msg.velocity = [float(v) for v in velocity]
+        msg.velocity = _doubles(velocity)
     if effort is not None:
-        msg.effort = [float(v) for v in effort]
+        msg.effort = _doubles(effort)
     return msg
 
 
@@ -173,10 +181,15 @@ def make_trajectory(times_ns, positions, velocities, episode: int, names) -> Joi
     msg.header.stamp = ns_to_stamp(int(times_ns[0]))
     msg.header.frame_id = episode_tag(episode)
     msg.joint_names = list(names)
-    for t, p, v in zip(times_ns, positions, velocities):
-        msg.points.append(JointTrajectoryPoint(
-            positions=[float(x) for x in p], velocities=[float(x) for x in v],
-            time_from_start=ns_to_duration(int(t) - int(times_ns[0]))))
+    points = []
+    for offset, p, v in zip((times_ns - times_ns[0]).tolist(), positions, velocities):
+        point = JointTrajectoryPoint()
+        # array('d') from the float64 bytes: the same values without a per-element type check.
+        point.positions = _doubles(p)
+        point.velocities = _doubles(v)
+        point.time_from_start = ns_to_duration(offset)
+        points.append(point)
+    msg.points = points
     return msg
 
 
@@ -202,7 +215,7 @@ def read_trajectory(msg: JointTrajectory, topic: str, expected_names,
 
 def make_tagged_array(label: str, data) -> Float64MultiArray:
     """Float64MultiArray with one dim labelled ``label`` (e.g. ``episode:3/step:12``)."""
-    data = [float(x) for x in np.asarray(data, dtype=np.float64).ravel()]
+    data = _doubles(np.asarray(data, dtype=np.float64).ravel())
     msg = Float64MultiArray()
     msg.layout.dim = [MultiArrayDimension(label=label, size=len(data), stride=len(data))]
     msg.data = data

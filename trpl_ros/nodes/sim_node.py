@@ -91,6 +91,11 @@ class SimNode(Node):
         self.episode_return = 0.0
         self.cmd_order = convert.StampOrder()
         self.stats = {"steps": 0, "resent": 0, "safe_hold_steps": 0, "diverged": 0}
+        self.published_wall = np.zeros(256)   # wall time (monotonic s) state k went out, at k % 256
+        self.rt_age_s: list[float] = []       # realtime: wall age of each applied command
+        self.rt_missed = 0                    # realtime: ticks whose command answers an older state
+        self.rt_late = 0                      # realtime: ticks more than half a period late
+        self.rt_last_tick = None
 
         self.pub_clock = common.publisher(self, "clock")
         self.pub_state = common.publisher(self, "joint_states")
@@ -112,6 +117,11 @@ class SimNode(Node):
             self._new_episode(None)
 
     def close(self) -> None:
+        if self.rt_age_s:
+            age_ms = np.array(self.rt_age_s) * 1e3
+            self.stats.update(command_age_ms_p50=float(np.percentile(age_ms, 50)),
+                              command_age_ms_p99=float(np.percentile(age_ms, 99)),
+                              missed_cycles=self.rt_missed, late_ticks=self.rt_late, ticks=len(self.rt_age_s))
         print(f"sim_node stats: {json.dumps(self.stats)}", flush=True)  # rosout is gone by now
 
     # ---- episodes ------------------------------------------------------------------------
@@ -259,7 +269,25 @@ class SimNode(Node):
         if not self.active:
             self._new_episode(None)
             return
+        self._account_tick()
         self._advance(self._realtime_torque())
+
+    def _account_tick(self) -> None:
+        """Realtime statistics: wall age of the command about to be applied (since the state it
+        answers went out), missed cycles (the latest state is unanswered), late timer ticks."""
+        now = time.monotonic()
+        period = self.task.control_dt_s / float(self.p["realtime_factor"])
+        if self.rt_last_tick is not None and now - self.rt_last_tick > 1.5 * period:
+            self.rt_late += 1
+        self.rt_last_tick = now
+        k = self.sim.step_index
+        j = self.cmd_answers_ns // self.dt_ns
+        if self.cmd_tau is None or self.cmd_answers_ns < 0:
+            return
+        if j < k:
+            self.rt_missed += 1
+        if k - len(self.published_wall) < j <= k:
+            self.rt_age_s.append(now - self.published_wall[j % len(self.published_wall)])
 
     def _advance(self, tau: np.ndarray) -> None:
         k = self.sim.step_index
@@ -274,7 +302,7 @@ class SimNode(Node):
                  float(bool(info.get("success", False))), float(diverged)]
         if "metrics" in info:  # the episode's last step also carries its final errors
             flags += [info["metrics"].final_position_error_m, info["metrics"].final_rotation_error_rad]
-        self.pub_rew.publish(convert.make_tagged_array(f"{convert.episode_tag(self.episode)}/step:{k}", flags))
+        reward_msg = convert.make_tagged_array(f"{convert.episode_tag(self.episode)}/step:{k}", flags)
         if diverged:
             self.stats["diverged"] += 1
             self.get_logger().error(
@@ -282,24 +310,31 @@ class SimNode(Node):
                 "episode ended with diverged = 1, physics reset to the episode start")
             self.sim.reset(context=self.episode_context, rng=self.rng)
         if done:
+            self.pub_rew.publish(reward_msg)
             self.active = False
             self.get_logger().info(
                 f"episode {self.episode} over after {k + 1} steps: return {self.episode_return:.6g}"
                 f"{', diverged' if diverged else ''}")
             return
+        # The next state first: it is what the controller waits for (the lockstep critical path);
+        # the reward of step k follows (the planner does not need it before the state).
         self._publish_state()
+        self.pub_rew.publish(reward_msg)
 
     def _publish_state(self) -> None:
         k = self.sim.step_index
         t_ns = k * self.dt_ns
         q, qd = self.sim.state()
+        self.pub_state.publish(convert.make_joint_state(t_ns, self.episode, self.names, q, qd, self.last_tau))
+        self.published_at = time.monotonic()
+        self.published_wall[k % len(self.published_wall)] = self.published_at
+        # Observation and clock after the state, so the controller's answer is on its way while
+        # they are built (the planner waits for both observation and state of t_k, in any order).
         label = f"{convert.episode_tag(self.episode)}/step:{k}"
         obs = np.asarray(self.sim.observation(), dtype=float).ravel()
         ctx = np.asarray(self.sim.context_observation(), dtype=float).ravel()
         self.pub_obs.publish(convert.make_tagged_array(label, np.concatenate([[k, obs.size], obs, ctx])))
         self.pub_clock.publish(Clock(clock=convert.ns_to_stamp(t_ns)))
-        self.pub_state.publish(convert.make_joint_state(t_ns, self.episode, self.names, q, qd, self.last_tau))
-        self.published_at = time.monotonic()
 
     def _resend(self) -> None:
         if (self.active and not self.paused and self.held is None
