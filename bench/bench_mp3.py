@@ -89,8 +89,10 @@ def summarize(name: str, runs: dict[str, list[dict]], budget: int, baseline: lis
         success = np.array([r["eval/success_rate"] for r in results])
         iqm, lo, hi = iqm_ci(success)
         methods[method] = {"success_iqm": iqm, "ci95": [lo, hi], "success_per_seed": success.tolist(),
-                           "final_position_error_m": float(np.mean([r["eval/final_position_error_m"] for r in results])),
-                           "energy_mean": float(np.mean([r["eval/energy_mean"] for r in results])),
+                           # step-based evaluations report neither (nan there)
+                           "final_position_error_m": float(np.mean([r.get("eval/final_position_error_m", np.nan)
+                                                                    for r in results])),
+                           "energy_mean": float(np.mean([r.get("eval/energy_mean", np.nan) for r in results])),
                            "env_steps_mean": float(np.mean([r["env_steps"] for r in results])),
                            "wall_s_mean": float(np.mean([r["wall_s"] for r in results]))}
         if "eval/jerk_rms" in results[0]:
