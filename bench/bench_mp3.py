@@ -8,7 +8,7 @@ env-step budget, one JSON line per figure; each figure is a ratio against a same
 Figures:
 - ``reach_sparse``: MP3-BB vs step-based PPO and TRPL on reach with the temporally sparse reward
   (thesis chapter 4: episodic learning keeps working where step-based methods degrade). Ratio:
-  MP3-BB IQM success / the better step-based IQM success (inf if both step-based are 0).
+  MP3-BB IQM success / the better step-based IQM success (nan when all are 0).
   Also writes the energy-vs-precision PNG (MP3-BB trained on dense vs sparse reward, thesis
   fig. 4.4c) when ``--energy-png`` is given.
 - ``box_pushing_dense`` / ``box_pushing_sparse``: MP3-BB and MP3 (table B.2 configs) vs step-based PPO.
@@ -98,7 +98,8 @@ def summarize(name: str, runs: dict[str, list[dict]], budget: int, baseline: lis
         if "eval/jerk_rms" in results[0]:
             methods[method]["jerk_rms_rad_s3"] = float(np.mean([r["eval/jerk_rms"] for r in results]))
     base = max(methods[m]["success_iqm"] for m in baseline)
-    ratio = methods[subject]["success_iqm"] / base if base > 0 else float("inf")
+    top = methods[subject]["success_iqm"]
+    ratio = top / base if base > 0 else (float("inf") if top > 0 else float("nan"))
     return {"figure": name, "env_step_budget": budget, "seeds": len(next(iter(runs.values()))),
             "ratio": ratio, "ratio_of": f"{subject} / best of {baseline} (success IQM)", "methods": methods}
 
