@@ -59,10 +59,11 @@ class Probe:
         self.node.destroy_client(cli)
         return future.result()
 
-    def wait_matched(self, name: str, timeout_s: float = 15.0) -> None:
-        """Wait until a publisher created by ``publish(name, ...)`` has a subscriber."""
+    def wait_matched(self, name: str, timeout_s: float = 15.0, count: int = 1) -> None:
+        """Wait until a publisher created by ``publish(name, ...)`` has ``count`` subscribers
+        (a topic this probe also records counts the probe itself)."""
         pub = self._pubs[name]
-        assert self.spin_until(lambda: pub.get_subscription_count() > 0, timeout_s), f"{name}: no subscriber"
+        assert self.spin_until(lambda: pub.get_subscription_count() >= count, timeout_s), f"{name}: no subscriber"
 
 
 @pytest.fixture

@@ -87,6 +87,17 @@ def stack(spawn, python, ns, seed, task_overrides, with_planner=True):
     return sim, ctrl, planner
 
 
+def wait_for_records(p, record_msgs, final, timeout_s=10.0):
+    """The probe's own copy of every record the learner had heard of when it sent ``final``
+    (the probe's delivery can trail the learner's)."""
+    def complete():
+        got = decoded(record_msgs)
+        return all(sum(r["source"] == s and r["sequence"] <= n for r in got) >= n + 1
+                   for s, n in final["learner/last_sequence"].items())
+    p.spin_until(complete, timeout_s)
+    return decoded(record_msgs)
+
+
 def assert_every_record_accounted(final, records):
     """No record lost or counted twice: per source the probe saw 0..last once each, and the
     learner put each of them in exactly one bucket."""
@@ -129,7 +140,7 @@ def test_full_loop_in_topic_mode_advances_policy_versions_and_consumes_every_epi
     final = next(m for m in metrics if m["iteration"] == 3)
     assert [m["learner/version"] for m in metrics] == [1, 2, 3]
     assert final["learner/episodes_rejected"] == 1 and learner.log().count("not an episode record") == 1
-    records = decoded(record_msgs)
+    records = wait_for_records(p, record_msgs, final)
     assert_every_record_accounted(final, records)
     # Versions advance at the planner: its records carry 0, 1, 2, ... in sequence order.
     in_order = [r["policy_version"] for r in sorted(records, key=lambda r: r["sequence"])]
@@ -165,5 +176,5 @@ def test_two_namespaced_stacks_feed_one_learner(spawn, python, probe, tmp_path, 
     p.spin_for(0.3)
     final = metrics_of(metrics_msgs)[-1]
     assert set(final["learner/last_sequence"]) == {"/env0", "/env1"}
-    assert_every_record_accounted(final, decoded(record_msgs))
+    assert_every_record_accounted(final, wait_for_records(p, record_msgs, final))
     assert all(n.alive() for n in nodes)

@@ -102,7 +102,7 @@ def test_bad_input_is_logged_once_per_kind_and_the_stack_stays_safe(spawn, pytho
     ]
     for msg, line in bad_states:
         p.publish("joint_states", msg)
-        p.wait_matched("joint_states")
+        p.wait_matched("joint_states", count=2)  # the controller and this probe's own recorder
         p.publish("joint_states", msg)
         assert ctrl.wait_for_log(line, 10.0), f"missing {line!r}:\n{ctrl.log()}"
     times = np.array([0, TASK.control_dt_ns], dtype=np.int64)

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import UInt8MultiArray
 from std_srvs.srv import Trigger
@@ -46,6 +47,8 @@ DEFAULTS = {
     "source": "",              # label of this stack in episode records; default the namespace
     "learner_ns": "/",         # namespace of the learner: learner/episodes and learner/policy are
                                # <learner_ns>/learner/..., shared by all stacks (/env0, /env1, ...)
+    "linger_s": 3.0,           # after the last episode: wait at most this long for its record to be acknowledged
+    "torch_threads": 1,        # intra-op threads of the policy; >1 only adds sync cost for these small nets
     "executor": "single",
 }
 
@@ -55,9 +58,11 @@ class PlannerNode(Node):
         super().__init__("planner_node")
         self.p = common.params(self, DEFAULTS)
         self.executor_kind = self.p["executor"]
+        torch.set_num_threads(int(self.p["torch_threads"]))
         self.names = joint_names()
         self.source = self.p["source"] or self.get_namespace()
         self.warn = convert.ThrottledLog(self.get_logger().warning)
+        self.info = convert.ThrottledLog(self.get_logger().info, period_s=5.0)
         self.generator = torch.Generator().manual_seed(int(self.p["seed"]))
         self.skill = None
         self.version = -1
@@ -66,6 +71,7 @@ class PlannerNode(Node):
         self.sequence = 0             # records published
         self.episode = None           # the sim's episode id of the running episode
         self.busy = False
+        self.done_at: float | None = None
         self.latency_s: list[float] = []
 
         self.pub_traj = common.publisher(self, "planner/joint_trajectory")
@@ -100,8 +106,19 @@ class PlannerNode(Node):
         m = skill.meta
         self.task = make_task(m["task"], **m["task_overrides"])
         self.version = int(version)
+        self._warm_up()
         self.get_logger().info(f"policy version {self.version} loaded from {where} (task {m['task']}, "
                                f"replan_every {m['replan_every']})")
+
+    def _warm_up(self) -> None:
+        """One replanning pass on dummy inputs with the mean weights (no random numbers drawn, so
+        episodes are unchanged): first-call costs of torch and the primitive stay out of episodes."""
+        m = self.skill.meta
+        obs = np.zeros((1, self.skill.policy.obs_dim - int(m["append_phase"])))
+        weights = self.skill.act(obs, 0)
+        seg = plan_segment(self.skill.mp, weights, 0, np.zeros((1, 7)), np.zeros((1, 7)), self.task,
+                           segment_length(0, m["replan_every"], m["horizon"]))
+        convert.make_trajectory(seg.times_ns, seg.positions[0], seg.velocities[0], 0, self.names)
 
     def on_policy(self, msg: UInt8MultiArray) -> None:
         if self.p["policy_checkpoint"]:
@@ -123,9 +140,22 @@ class PlannerNode(Node):
         if self.busy or self.skill is None:
             return
         if self.p["episodes"] and self.index >= self.p["episodes"]:
-            self.get_logger().info(f"all {self.index} episodes done")
-            raise SystemExit(0)
+            # Exiting right after the last publish can lose the record (a reader that matched
+            # late, or acks in flight): linger until it is acknowledged, at most linger_s.
+            if self.done_at is None:
+                self.done_at = time.monotonic()
+                self.get_logger().info(f"all {self.index} episodes done")
+            delivered = (self.pub_rec.get_subscription_count() > 0
+                         and self.pub_rec.wait_for_all_acked(Duration(seconds=0)))
+            if delivered or time.monotonic() - self.done_at > self.p["linger_s"]:
+                raise SystemExit(0)
+            return
         if not (self.cli_reset.service_is_ready() and self.cli_params.service_is_ready()):
+            return
+        if self.pub_traj.get_subscription_count() < 1:
+            # A segment published before the controller's subscription matched would be lost
+            # (volatile), and in lockstep the controller waits for it forever.
+            self.info("no_controller", "planner/joint_trajectory: no controller subscribed yet; episode waits")
             return
         if self.pending_payload is not None:
             data, self.pending_payload = self.pending_payload, None
