@@ -241,3 +241,31 @@ def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
     return str(v)
+
+
+def _video_main(argv: list[str]) -> int:
+    """``python -m trpl_ros.cli.artifacts video FRAMES.npz TASK OVERRIDES_JSON OUT.gif``: render
+    saved joint positions (``q`` [N, 7], ``goal`` [3], optional ``box_pose`` [N, 7]); exit 0 with
+    the GIF written, 3 with the reason on stdout when rendering is unavailable."""
+    import json
+    import sys
+
+    from trpl_ros.sim.tasks import make_task
+
+    if len(argv) != 5 or argv[0] != "video":
+        print("usage: python -m trpl_ros.cli.artifacts video FRAMES.npz TASK OVERRIDES_JSON OUT.gif", file=sys.stderr)
+        return 2
+    data = np.load(argv[1])
+    task = make_task(argv[2], **json.loads(argv[3]))
+    path, why = render_video(task, data["q"], data["goal"], argv[4],
+                             box_pose=data["box_pose"] if "box_pose" in data else None)
+    if path is None:
+        print(why)
+        return 3
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    raise SystemExit(_video_main(sys.argv[1:]))

@@ -108,7 +108,8 @@ def node_parameters(skill_meta: dict, checkpoint: Path, namespaces: list[str], e
             "task": task, "task_overrides": overrides, "gains": "task", "require_trajectory": True,
             "publish_diagnostics": True}}
         params[_node_name(ns, "planner_node")] = {"ros__parameters": {
-            "policy_checkpoint": str(checkpoint), "episodes": int(n), "seed": eval_seed + s, "deterministic": True}}
+            "policy_checkpoint": str(checkpoint), "episodes": int(n) + WARMUP_EPISODES, "seed": eval_seed + s,
+            "deterministic": True}}
     return params
 
 
@@ -326,11 +327,13 @@ def train_with_learner(experiment: Path, overrides: list[str], run_dir: Path, ti
 
 # ----------------------------------------------------------------------------------- recording
 
-STAGE_TOPICS = (("joint_commands", "controller/desired_state", "planner/joint_trajectory", "learner/episodes"),
-                ("joint_states", "task/observation", "task/reward"))
-"""Topics the recorder must hear after each start stage: controller + planner, then the sim."""
-PEER_DISCOVERY_MARGIN_S = 1.0
-"""Extra time for the planner and controller to discover each other once the recorder heard both."""
+STAGE_TOPICS = (("joint_states", "task/observation", "task/reward", "joint_commands", "controller/desired_state"),
+                ("planner/joint_trajectory",))
+"""Topics the recorder must hear after each start stage: sim + controller, then the planner."""
+PEER_DISCOVERY_MARGIN_S = 1.5
+"""Extra time for the sim's and controller's publishers to match the recorder's subscriptions."""
+WARMUP_EPISODES = 1
+"""Unscored episodes at the start of every planner (index 0): DDS discovery settles during them."""
 
 
 def _spin_for(node, duration_s: float) -> None:
@@ -420,22 +423,28 @@ class TopicRecorder:
             self.rejected += 1
 
     def records(self, ns: str) -> list[dict]:
-        return self.data[ns]["records"]
+        """The scored episode records of stack ``ns`` (warm-up episodes left out), in order."""
+        return sorted((r for r in self.data[ns]["records"] if int(r["episode_index"]) >= WARMUP_EPISODES),
+                      key=lambda r: int(r["episode_index"]))
 
     def trace(self, ns: str, episode: int, index: int, control_dt_ns: int, episode_return: float, steps: int):
         """The ``EpisodeTrace`` of sim episode ``episode`` of stack ``ns`` (ValueError if incomplete)."""
         from trpl_ros.cli.recording import assemble_trace
 
         d = self.data[ns]
+        what = f"stack {ns}, episode {index}"
 
         def by_step(table):
             return {t // control_dt_ns: v for t, v in table.get(episode, {}).items()}
 
         segments = [(np.asarray(s.times_ns), np.asarray(s.positions), np.asarray(s.velocities))
                     for s in sorted(d["segments"].get(episode, []), key=lambda s: s.start_ns)]
-        return assemble_trace(ns, index, control_dt_ns, by_step(d["states"]), by_step(d["commands"]),
-                              by_step(d["desired"]), d["rewards"].get(episode, {}), d["obs"].get(episode, {}),
-                              segments, episode_return, steps)
+        try:
+            return assemble_trace(ns, index, control_dt_ns, by_step(d["states"]), by_step(d["commands"]),
+                                  by_step(d["desired"]), d["rewards"].get(episode, {}), d["obs"].get(episode, {}),
+                                  segments, episode_return, steps)
+        except ValueError as err:
+            raise ValueError(f"{what}: {err}") from None
 
 
 def evaluate_through_nodes(checkpoint: Path, namespaces: list[str], episodes: list[int], eval_seed: int,
@@ -453,11 +462,12 @@ def evaluate_through_nodes(checkpoint: Path, namespaces: list[str], episodes: li
     recorder = TopicRecorder(namespaces)
     t0 = time.perf_counter()
     try:
-        # Start order against DDS discovery races: a message published before its subscriber is
-        # matched is lost (volatile QoS), and a trajectory the controller never got stalls the
-        # lockstep loop. Controller and planner first (the planner idles until sim/reset exists);
-        # once the recorder hears both, the sim, whose reset service lets the planner start.
-        for stage, nodes in enumerate((("controller_node", "planner_node"), ("sim_node",))):
+        # Start order against DDS discovery races: a message published before the publisher has
+        # matched its subscriber is lost (volatile QoS). Sims (idle until reset) and controllers
+        # first; once the recorder hears them, plus a margin for the publishers' side of the
+        # match, the planners, whose first reset starts the episodes. Each planner's episode 0
+        # is a warm-up that is not scored: it absorbs the planner's own publishers matching late.
+        for stage, nodes in enumerate((("sim_node", "controller_node"), ("planner_node",))):
             for ns in namespaces:
                 for node in nodes:
                     children.start(_node_name(ns, node).strip("/"), _node_argv(ns, node, params_file))
@@ -562,7 +572,16 @@ def write_artifacts(run_dir: Path, checkpoint: Path, traces: dict, rows: list[di
     files["evaluation episodes (rosbag2, MCAP)"] = str(bag.relative_to(run_dir))
     if video:
         box_pose = first.observations[:, 14:21] if task.name.startswith("box_pushing") else None
-        gif, why = art.render_video(task, finals[0], goals[0][-1], run_dir / "episode.gif", box_pose=box_pose)
+        # In a child process: the GL backend must be chosen before MuJoCo is imported, and a GL
+        # failure must not take the demo down.
+        frames = run_dir / "episode_frames.npz"
+        np.savez(frames, q=finals[0], goal=goals[0][-1], **({} if box_pose is None else {"box_pose": box_pose}))
+        done = subprocess.run([sys.executable, "-m", "trpl_ros.cli.artifacts", "video", str(frames), task.name,
+                               json.dumps(skill["task_overrides"]), str(run_dir / "episode.gif")],
+                              env=_gl_env(), capture_output=True, text=True, timeout=300)
+        frames.unlink()
+        lines = (done.stdout.strip() or done.stderr.strip() or f"exit code {done.returncode}").splitlines()
+        gif, why = (run_dir / "episode.gif", "") if done.returncode == 0 else (None, lines[-1])
         if gif is None:
             notes.append(f"Video skipped ({why}).")
         else:
@@ -631,6 +650,23 @@ def _reexec_in_sandbox(argv: list[str]) -> int:
     """Run this command again inside scripts/ros_sandbox.sh (loopback-only DDS)."""
     cmd = [str(REPO_ROOT / "scripts" / "ros_sandbox.sh"), sys.executable, "-m", "trpl_ros.cli.demo", *argv]
     return subprocess.call(cmd)
+
+
+def _gl_env() -> dict:
+    """Environment for headless offscreen rendering: MuJoCo's default (GLFW) needs a display;
+    prefer EGL, then OSMesa, when their libraries exist."""
+    import ctypes.util
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    if "MUJOCO_GL" in env or env.get("DISPLAY"):
+        return env
+    for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
+        if ctypes.util.find_library(lib):
+            env["MUJOCO_GL"] = backend
+            env.setdefault("PYOPENGL_PLATFORM", backend)
+            break
+    return env
 
 
 def main(argv: list[str] | None = None) -> int:
