@@ -2,7 +2,7 @@
 1 evaluation episode through sim_node + controller_node + planner_node, every artifact written.
 
 The recorded episode is checked against the in-process rollout of the same checkpoint and
-context (``record_episodes``, seed words [eval_seed, 1]: the planner's episode 0 is a warm-up): return, energy and final error
+context (``record_episodes``, seed words [eval_seed, 2]: the planner's episodes 0, 1 are a warm-up): return, energy and final error
 and success agree (1e-9 relative, the tolerance of the project's central integration test).
 """
 
@@ -39,8 +39,8 @@ def _in_process_episode(checkpoint, seed):
     config = RolloutConfig(task=m["task"], task_overrides=m["task_overrides"], replan_every=m["replan_every"],
                            condition_on_desired=m["condition_on_desired"],
                            observation="context" if m["use_context"] else "full")
-    # Episode i resets with [seed, i]; the demo's planner scores episode 1 (0 is its warm-up).
-    return record_episodes(config, lambda obs: skill.act(obs, 0), skill.mp, 2, seed)
+    # Episode i resets with [seed, i]; the demo's planner scores episode 2 (0 and 1 are its warm-up).
+    return record_episodes(config, lambda obs: skill.act(obs, 0), skill.mp, 3, seed)
 
 
 def test_demo_trains_evaluates_through_the_nodes_and_writes_every_artifact(tmp_path, ros_env, repo_root):
@@ -90,8 +90,8 @@ def test_demo_trains_evaluates_through_the_nodes_and_writes_every_artifact(tmp_p
     figures = json.loads((out / "episodes.json").read_text())[0]
     seed = yaml.safe_load((out / "eval_nodes.yaml").read_text())["/planner_node"]["ros__parameters"]["seed"]
     ref = _in_process_episode(out / "checkpoint.safetensors", seed)
-    assert figures["episode"] == 1 and steps == ref.q.shape[1] - 1
-    np.testing.assert_allclose(figures["episode_return"], ref.returns[1], rtol=1e-9, atol=0)
-    np.testing.assert_allclose(sum(rewards), ref.returns[1], rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(figures["energy"], float((ref.tau_policy[1] ** 2).sum()), rtol=1e-9)
-    assert figures["success"] == bool(ref.success[1])
+    assert figures["episode"] == 2 and steps == ref.q.shape[1] - 1
+    np.testing.assert_allclose(figures["episode_return"], ref.returns[2], rtol=1e-9, atol=0)
+    np.testing.assert_allclose(sum(rewards), ref.returns[2], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(figures["energy"], float((ref.tau_policy[2] ** 2).sum()), rtol=1e-9)
+    assert figures["success"] == bool(ref.success[2])

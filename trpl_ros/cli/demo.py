@@ -332,8 +332,9 @@ STAGE_TOPICS = (("joint_states", "task/observation", "task/reward", "joint_comma
 """Topics the recorder must hear after each start stage: sim + controller, then the planner."""
 PEER_DISCOVERY_MARGIN_S = 1.5
 """Extra time for the sim's and controller's publishers to match the recorder's subscriptions."""
-WARMUP_EPISODES = 1
-"""Unscored episodes at the start of every planner (index 0): DDS discovery settles during them."""
+WARMUP_EPISODES = 2
+"""Unscored episodes at the start of every planner (indices 0, 1): the planner's publishers finish
+matching the recorder during them (one 0.45 s reach episode was not always enough under load)."""
 
 
 def _spin_for(node, duration_s: float) -> None:
@@ -465,8 +466,8 @@ def evaluate_through_nodes(checkpoint: Path, namespaces: list[str], episodes: li
         # Start order against DDS discovery races: a message published before the publisher has
         # matched its subscriber is lost (volatile QoS). Sims (idle until reset) and controllers
         # first; once the recorder hears them, plus a margin for the publishers' side of the
-        # match, the planners, whose first reset starts the episodes. Each planner's episode 0
-        # is a warm-up that is not scored: it absorbs the planner's own publishers matching late.
+        # match, the planners, whose first reset starts the episodes. Each planner's first episodes
+        # are a warm-up that is not scored: it absorbs the planner's own publishers matching late.
         for stage, nodes in enumerate((("sim_node", "controller_node"), ("planner_node",))):
             for ns in namespaces:
                 for node in nodes:
