@@ -2,6 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
+ARGS ?=
 
 .PHONY: setup test demo lock clean
 
@@ -10,6 +11,9 @@ setup:
 
 test: setup
 	@scripts/ros_sandbox.sh $(PY) -m pytest test $(PYTEST_ARGS)
+
+demo: setup
+	@scripts/ros_sandbox.sh $(PY) -m trpl_ros.cli.demo $(ARGS)
 
 lock:
 	$(PY) -m pip freeze --exclude-editable | { echo "# The full resolved set (pip freeze of a fresh install of requirements-dev.txt), used as"; echo "# constraints by scripts/setup.sh. Regenerate with: make lock"; cat; } > requirements.lock
