@@ -1,5 +1,5 @@
-"""Wires MP3 training to the simulation: the rollout pool, an executed-episode recorder, and
-the ``train`` CLI's MP3 branch.
+"""Wires MP3 training to the simulation: the rollout pool, an executed-episode recorder, the
+``train`` CLI's MP3 branch and the ``evaluate`` CLI's evaluation of a saved skill.
 
 ``record_episodes`` runs the contract's control loop step by step (``PandaSim.step``) and keeps
 what the batched pool does not return: executed and desired joint trajectories and torques,
@@ -17,7 +17,8 @@ import numpy as np
 
 from trpl_ros.control import PDGravityController
 from trpl_ros.learning.mp3_config import MP3ExperimentConfig
-from trpl_ros.learning.mp3_trainer import MP3Trainer
+from trpl_ros.learning.mp3_skill import Skill
+from trpl_ros.learning.mp3_trainer import MP3Trainer, evaluate_mean_weights
 from trpl_ros.sim import robot
 from trpl_ros.sim.planning import plan_segment, segment_length
 from trpl_ros.sim.rollout import RolloutConfig, RolloutPool
@@ -136,6 +137,24 @@ def make_recorder(cfg: MP3ExperimentConfig) -> Callable:
 def build_trainer(cfg: MP3ExperimentConfig, **kwargs) -> MP3Trainer:
     """An ``MP3Trainer`` on the simulated task, with the jerk recorder."""
     return MP3Trainer(cfg, make_rollouts, recorder=make_recorder(cfg), **kwargs)
+
+
+def evaluate_skill(cfg: MP3ExperimentConfig, skill: Skill, num_episodes: int, seed: int) -> dict[str, float]:
+    """The run's deterministic evaluation of a saved ``skill`` (``mp3_skill.load_skill``).
+
+    Same episode source, recorder and rollout seed as ``MP3Trainer.evaluate`` (with the run's
+    ``seed``), so a checkpoint reproduces the evaluation its run logged at that iteration.
+    Returns the ``eval/*`` metrics of ``mp3_trainer.evaluate_mean_weights``.
+    """
+    pool = make_rollouts(cfg)
+    try:
+        if int(pool.task.horizon) != skill.meta["horizon"]:
+            raise ValueError(f"skill: horizon {skill.meta['horizon']} does not match the task's {pool.task.horizon}")
+        return evaluate_mean_weights(pool, skill.policy, skill.mp, num_episodes, seed, horizon=skill.meta["horizon"],
+                                     replan_every=skill.replan_every, append_phase=skill.meta["append_phase"],
+                                     control_dt_s=skill.meta["control_dt_s"], recorder=make_recorder(cfg))
+    finally:
+        pool.close()
 
 
 def resume_trainer(path, config_edit=None, **kwargs) -> MP3Trainer:

@@ -47,6 +47,49 @@ def segments_per_episode(horizon: int, replan_every: Optional[int]) -> int:
     return 1 if replan_every is None else -(-int(horizon) // int(replan_every))
 
 
+def evaluate_mean_weights(rollouts, policy, mp, num_episodes: int, seed: int, *, horizon: int,
+                          replan_every: Optional[int], append_phase: bool, control_dt_s: float,
+                          recorder: Optional[Callable] = None) -> dict[str, float]:
+    """Deterministic MP episodes: mean weights, normalizer frozen, contexts fixed by ``seed``.
+
+    ``MP3Trainer.evaluate`` and ``evaluate --checkpoint`` both call this, so a saved skill
+    evaluates to exactly the numbers its run logged.
+
+    Parameters
+    ----------
+    rollouts : episode source (see the module docstring)
+    policy : GaussianPolicy
+    mp : WeightSpaceMP
+    num_episodes : int
+    seed : int
+        The run's seed; the rollout seed is derived from (seed, evaluation stream).
+    horizon : int
+        Control steps per episode T.
+    replan_every : int or None
+    append_phase : bool
+    control_dt_s : float
+        Control period, s (the jerk's finite-difference step).
+    recorder : callable, optional
+        ``recorder(policy_fn, mp, num_episodes, seed) -> executed q [E, T + 1, 7] (rad)``.
+
+    Returns
+    -------
+    dict
+        ``eval/return_mean``, ``eval/return_std``, ``eval/success_rate``, ``eval/energy_mean``,
+        ``eval/final_position_error_m``, ``eval/final_rotation_error_rad`` and, with a
+        recorder, ``eval/jerk_rms`` (rad/s^3).
+    """
+    def mean_weights() -> SegmentSampler:
+        return SegmentSampler(policy, horizon, replan_every, append_phase, None, True, update_normalizer=False)
+
+    rollout_seed = derived_seeds(seed, _EVAL, n=1)[0]
+    metrics = episode_metrics(rollouts.run(mean_weights(), mp, num_episodes, rollout_seed), "eval")
+    if recorder is not None:
+        q = recorder(mean_weights(), mp, num_episodes, rollout_seed)
+        metrics["eval/jerk_rms"] = float(np.mean(jerk_rms(q, control_dt_s)))
+    return metrics
+
+
 class MP3Trainer:
     """Owns the MP, networks, optimizers, RNG and the episode source of one MP3 run.
 
@@ -132,14 +175,10 @@ class MP3Trainer:
     def evaluate(self, episodes: Optional[int] = None) -> dict[str, float]:
         """Mean-weight episodes on fixed contexts (the same every call): return, success,
         energy, final errors, and ``eval/jerk_rms`` with a recorder."""
-        n = episodes or self.cfg.trainer.eval_episodes
-        seed = derived_seeds(self.cfg.seed, _EVAL, n=1)[0]
-        rollout = self.rollouts.run(self.sampler(deterministic=True), self.mp, n, seed)
-        metrics = episode_metrics(rollout, "eval")
-        if self.recorder is not None:
-            q = self.recorder(self.sampler(deterministic=True), self.mp, n, seed)
-            metrics["eval/jerk_rms"] = float(np.mean(jerk_rms(q, self.control_dt_s)))
-        return metrics
+        return evaluate_mean_weights(self.rollouts, self.policy, self.mp, episodes or self.cfg.trainer.eval_episodes,
+                                     self.cfg.seed, horizon=self.horizon, replan_every=self.cfg.task.replan_every,
+                                     append_phase=self.append_phase, control_dt_s=self.control_dt_s,
+                                     recorder=self.recorder)
 
     # ---------------------------------------------------------------- loop
     def train_iteration(self) -> dict[str, float]:

@@ -109,6 +109,21 @@ class _SquashedMode:
         return squash(mean, self.low, self.high) if self.enabled else mean
 
 
+def build_agent(cfg: VlearnExperimentConfig, obs_dim: int, act_dim: int):
+    """The ``VlearnAgent`` (policy with its LayerNorm, critics, targets, pi_old) that ``cfg``
+    describes; its state dict is what checkpoints store under ``agent/``."""
+    return make_agent(build_policy(cfg, obs_dim, act_dim), obs_dim, cfg.value.hidden, cfg.value.activation,
+                      cfg.algorithm, cfg.policy.normalize_obs, cfg.policy.obs_clip)
+
+
+def evaluation_actor(policy, action_space, squash_actions: bool) -> _SquashedMode:
+    """What ``evaluate_policy`` runs for a Vlearn ``policy``: the squashed mean action into the
+    Box ``action_space`` (the raw mean when ``squash_actions`` is False)."""
+    low = torch.as_tensor(action_space.low, dtype=torch.float32)
+    high = torch.as_tensor(action_space.high, dtype=torch.float32)
+    return _SquashedMode(policy, low, high, squash_actions)
+
+
 class VlearnTrainer:
     """Owns the environments, the agent, the replay buffer and the RNG of one Vlearn run.
 
@@ -137,8 +152,7 @@ class VlearnTrainer:
         self.high = torch.as_tensor(space.high, dtype=torch.float32)
         if a.squash and not (torch.isfinite(self.low).all() and torch.isfinite(self.high).all()):
             raise ValueError(f"algorithm.squash: {cfg.env.id} has unbounded actions {space}; set squash=false")
-        self.agent = make_agent(build_policy(cfg, obs_dim, act_dim), obs_dim, cfg.value.hidden, cfg.value.activation,
-                                a, cfg.policy.normalize_obs, cfg.policy.obs_clip)
+        self.agent = build_agent(cfg, obs_dim, act_dim)
         self.buffer = ReplayBuffer(a.buffer_size, obs_dim, act_dim)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.iteration = 0
@@ -225,7 +239,7 @@ class VlearnTrainer:
 
     def evaluate(self) -> dict[str, float]:
         """``evaluate_policy`` with the squashed mean action (same reset seeds every call)."""
-        actor = _SquashedMode(self.policy, self.low, self.high, self.cfg.algorithm.squash)
+        actor = evaluation_actor(self.policy, self.envs.single_action_space, self.cfg.algorithm.squash)
         return evaluate_policy(actor, self.eval_envs, self.cfg.seed)
 
     def train(self) -> dict[str, float]:
