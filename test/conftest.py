@@ -6,6 +6,7 @@ only sees loopback, so the tests neither leak traffic nor pick up strangers' nod
 
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import subprocess
@@ -23,9 +24,66 @@ def repo_root() -> Path:
     return REPO_ROOT
 
 
-@pytest.fixture(scope="session")
+_DOMAINS = itertools.count()
+
+
+def _processes_marked(token: str) -> list[int]:
+    """PIDs of this machine's processes whose environment carries TRPL_TEST_TOKEN=token."""
+    marker = f"TRPL_TEST_TOKEN={token}".encode()
+    pids = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            with open(f"/proc/{entry}/environ", "rb") as f:
+                if marker in f.read().split(b"\0"):
+                    pids.append(int(entry))
+        except OSError:
+            continue
+    return pids
+
+
+@pytest.fixture(autouse=True)
+def _isolated_ros_test():
+    """Every test gets its own ROS_DOMAIN_ID, and every process it started, grandchildren included
+    (bringup and the demo start their nodes in sessions of their own), is gone at its end. So a test
+    that fails half-way cannot leave nodes behind that talk into the next test."""
+    if os.environ.get("TRPL_IN_SANDBOX") != "1":
+        yield
+        return
+    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "TRPL_TEST_TOKEN")}
+    base = int(saved["ROS_DOMAIN_ID"] or 0)
+    domain = (base + next(_DOMAINS)) % 100 + 1  # 1..100: valid DDS domains on Linux
+    token = f"{os.getpid()}-{domain}-{time.monotonic_ns()}"
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    os.environ["TRPL_TEST_TOKEN"] = token
+    try:
+        yield
+    finally:
+        for sig, pause in ((signal.SIGINT, 3.0), (signal.SIGKILL, 1.0)):
+            left = _processes_marked(token)
+            for pid in left:
+                try:
+                    os.kill(pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + pause
+            while left and time.monotonic() < deadline:
+                time.sleep(0.05)
+                left = _processes_marked(token)
+            if not left:
+                break
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
+@pytest.fixture
 def ros_env() -> dict:
-    """Environment for ROS child processes; fails (not skips) outside the loopback sandbox."""
+    """Environment for ROS child processes (this test's own domain); fails (not skips) outside the
+    loopback sandbox."""
     if os.environ.get("TRPL_IN_SANDBOX") != "1":
         pytest.fail(
             "ROS tests must run inside the loopback-only network namespace: "

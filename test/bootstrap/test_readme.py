@@ -2,7 +2,9 @@
 
 import re
 
-from conftest import REPO_ROOT
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 README = (REPO_ROOT / "README.md").read_text()
 

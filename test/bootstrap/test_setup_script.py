@@ -3,7 +3,9 @@
 import subprocess
 import time
 
-from conftest import REPO_ROOT
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_setup_is_a_noop_when_nothing_changed():

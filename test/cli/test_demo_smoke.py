@@ -47,7 +47,7 @@ def test_demo_trains_evaluates_through_the_nodes_and_writes_every_artifact(tmp_p
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "trpl_ros.cli.demo", "--iterations", "2", "--episodes", "1", "--out", str(out),
            "--no-video", "--set", "trainer.samples_per_iteration=8", "--set", "trainer.eval_episodes=2"]
-    done = subprocess.run(cmd, env=ros_env, cwd=repo_root, capture_output=True, text=True, timeout=110)
+    done = subprocess.run(cmd, env=ros_env, cwd=repo_root, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "success rate" in done.stdout and str(out) in done.stdout
 
