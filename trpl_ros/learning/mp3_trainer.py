@@ -19,7 +19,6 @@ iteration i reproduces the uninterrupted run.
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
@@ -37,7 +36,8 @@ from trpl_ros.learning.mp3_config import MP3ExperimentConfig
 from trpl_ros.learning.mp3_metrics import episode_metrics, jerk_rms
 from trpl_ros.learning.mp3_skill import WeightSpaceMP, skill_bytes, skill_meta
 from trpl_ros.learning.policy import ValueNetwork
-from trpl_ros.learning.trainer import CheckpointCallback, build_policy, derived_seeds
+from trpl_ros.learning.trainer import (CheckpointCallback, build_policy, derived_seeds, record_if_best,
+                                       run_training)
 
 _COLLECT, _EVAL = 0, 1
 
@@ -199,32 +199,12 @@ class MP3Trainer:
 
     def train(self) -> dict[str, float]:
         """Run until ``trainer.iterations``; returns the last iteration's metrics."""
-        metrics: dict[str, float] = {}
-        for cb in self.callbacks:
-            cb.on_train_start(self)
-        try:
-            while self.iteration < self.cfg.trainer.iterations:
-                metrics = self.train_iteration()
-                stop = False
-                for cb in self.callbacks:
-                    stop |= cb.on_iteration_end(self, metrics) is False
-                if stop:
-                    break
-        finally:
-            for cb in self.callbacks:
-                cb.on_train_end(self)
-        return metrics
+        return run_training(self)
 
     # ---------------------------------------------------------------- checkpoints
     def is_best(self, metrics: dict[str, float]) -> bool:
         """Record and report whether this evaluation beats the best (success, then return)."""
-        if "eval/return_mean" not in metrics:
-            return False
-        key = [metrics.get("eval/success_rate", -math.inf), metrics["eval/return_mean"]]
-        if self.best is None or key > self.best:
-            self.best = key
-            return True
-        return False
+        return record_if_best(self, metrics)
 
     def skill_meta(self) -> dict:
         """The self-description the planner node rebuilds the skill from (``mp3_skill``)."""

@@ -106,6 +106,39 @@ def build_policy(cfg: ExperimentConfig, obs_dim: int, act_dim: int) -> GaussianP
                           p.init_std, p.min_std, p.normalize_obs, p.obs_clip)
 
 
+def run_training(trainer) -> dict[str, float]:
+    """The loop every trainer shares: ``train_iteration`` until ``cfg.trainer.iterations``, with the
+    callbacks around it (an ``on_iteration_end`` returning False stops); the last metrics."""
+    metrics: dict[str, float] = {}
+    for cb in trainer.callbacks:
+        cb.on_train_start(trainer)
+    try:
+        while trainer.iteration < trainer.cfg.trainer.iterations:
+            metrics = trainer.train_iteration()
+            stop = False
+            for cb in trainer.callbacks:
+                stop |= cb.on_iteration_end(trainer, metrics) is False
+            if stop:
+                break
+    finally:
+        for cb in trainer.callbacks:
+            cb.on_train_end(trainer)
+    return metrics
+
+
+def record_if_best(trainer, metrics: dict[str, float]) -> bool:
+    """Whether this evaluation beats ``trainer.best`` (success rate first, then return; a missing
+    success rate ranks lowest); updates ``trainer.best`` when it does."""
+    if "eval/return_mean" not in metrics:
+        return False
+    succ = metrics.get("eval/success_rate", float("nan"))
+    key = [-math.inf if math.isnan(succ) else succ, metrics["eval/return_mean"]]
+    if trainer.best is None or key > trainer.best:
+        trainer.best = key
+        return True
+    return False
+
+
 class Trainer:
     """Owns the environments, networks, optimizers and RNG of one run.
 
@@ -255,33 +288,12 @@ class Trainer:
 
     def train(self) -> dict[str, float]:
         """Run until ``trainer.iterations``; returns the last iteration's metrics."""
-        metrics: dict[str, float] = {}
-        for cb in self.callbacks:
-            cb.on_train_start(self)
-        try:
-            while self.iteration < self.cfg.trainer.iterations:
-                metrics = self.train_iteration()
-                stop = False
-                for cb in self.callbacks:
-                    stop |= cb.on_iteration_end(self, metrics) is False
-                if stop:
-                    break
-        finally:
-            for cb in self.callbacks:
-                cb.on_train_end(self)
-        return metrics
+        return run_training(self)
 
     # ---------------------------------------------------------------- checkpoints
     def is_best(self, metrics: dict[str, float]) -> bool:
         """Record and report whether this evaluation beats the best (success, then return)."""
-        if "eval/return_mean" not in metrics:
-            return False
-        succ = metrics.get("eval/success_rate", float("nan"))
-        key = [-math.inf if math.isnan(succ) else succ, metrics["eval/return_mean"]]
-        if self.best is None or key > self.best:
-            self.best = key
-            return True
-        return False
+        return record_if_best(self, metrics)
 
     def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         tensors = {**module_tensors("policy", self.policy), **module_tensors("value", self.value),

@@ -32,8 +32,8 @@ from trpl_ros.learning.checkpoint import (CheckpointError, load_checkpoint, load
 from trpl_ros.learning.config import (ConfigError, EnvConfig, PolicyConfig, ValueConfig, apply_overrides,
                                       from_dict, to_dict)
 from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
-from trpl_ros.learning.trainer import (CheckpointCallback, Trainer, build_policy, clip_to_box, derived_seeds,
-                                       evaluate_policy, make_vector_env)
+from trpl_ros.learning.trainer import (CheckpointCallback, build_policy, clip_to_box, derived_seeds,
+                                       evaluate_policy, make_vector_env, record_if_best, run_training)
 
 _COLLECT = 0
 
@@ -244,24 +244,10 @@ class VlearnTrainer:
 
     def train(self) -> dict[str, float]:
         """Run until ``trainer.iterations`` epochs; returns the last epoch's metrics."""
-        metrics: dict[str, float] = {}
-        for cb in self.callbacks:
-            cb.on_train_start(self)
-        try:
-            while self.iteration < self.cfg.trainer.iterations:
-                metrics = self.train_iteration()
-                stop = False
-                for cb in self.callbacks:
-                    stop |= cb.on_iteration_end(self, metrics) is False
-                if stop:
-                    break
-        finally:
-            for cb in self.callbacks:
-                cb.on_train_end(self)
-        return metrics
+        return run_training(self)
 
     # Same "best" rule as the on-policy trainer (success rate, then return).
-    is_best = Trainer.is_best
+    is_best = record_if_best
 
     # ---------------------------------------------------------------- checkpoints
     def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
