@@ -109,7 +109,9 @@ def node_parameters(skill_meta: dict, checkpoint: Path, namespaces: list[str], e
             "publish_diagnostics": True}}
         params[_node_name(ns, "planner_node")] = {"ros__parameters": {
             "policy_checkpoint": str(checkpoint), "episodes": int(n) + WARMUP_EPISODES, "seed": eval_seed + s,
-            "deterministic": True}}
+            "deterministic": True,
+            # the controller and the demo's recorder: every segment must reach both
+            "min_trajectory_subscribers": 2}}
     return params
 
 

@@ -50,6 +50,8 @@ DEFAULTS = {
     "linger_s": 3.0,           # after the last episode: wait at most this long for its record to be acknowledged
     "torch_threads": 1,        # intra-op threads of the policy; >1 only adds sync cost for these small nets
     "executor": "single",
+    "min_trajectory_subscribers": 1,  # episodes wait until planner/joint_trajectory has this many
+                                      # readers (the controller; +1 for a recorder that must see every segment)
 }
 
 
@@ -152,10 +154,11 @@ class PlannerNode(Node):
             return
         if not (self.cli_reset.service_is_ready() and self.cli_params.service_is_ready()):
             return
-        if self.pub_traj.get_subscription_count() < 1:
+        if self.pub_traj.get_subscription_count() < int(self.p["min_trajectory_subscribers"]):
             # A segment published before the controller's subscription matched would be lost
             # (volatile), and in lockstep the controller waits for it forever.
-            self.info("no_controller", "planner/joint_trajectory: no controller subscribed yet; episode waits")
+            self.info("no_controller", f"planner/joint_trajectory: fewer than {self.p['min_trajectory_subscribers']} "
+                      "subscribers (controller, recorders) yet; episode waits")
             return
         if self.pending_payload is not None:
             data, self.pending_payload = self.pending_payload, None
