@@ -13,7 +13,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Optional
 
 import torch
 from safetensors import safe_open
@@ -118,3 +118,23 @@ def load_optimizer(prefix: str, optimizer: torch.optim.Optimizer, tensors: dict[
             index, name = key[len(prefix) + 1:].split("/", 1)
             state.setdefault(int(index), {})[name] = value
     optimizer.load_state_dict({"state": state, "param_groups": param_groups})
+
+
+def load_optimizers(path: str | Path, optimizers: dict[str, torch.optim.Optimizer],
+                    tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+    """Restore each ``name -> optimizer`` saved as ``optim/<name>`` by a trainer; a mismatch is a
+    one-line ``CheckpointError``."""
+    for name, optimizer in optimizers.items():
+        try:
+            load_optimizer(f"optim/{name}", optimizer, tensors, meta["optimizer_param_groups"][name])
+        except (KeyError, ValueError, RuntimeError) as err:
+            raise CheckpointError(f"checkpoint {path}: optimizer '{name}' does not match ({err})") from None
+
+
+def checkpoint_config(path: str | Path, config_edit: Optional[Callable[[dict], dict]] = None) -> dict:
+    """The experiment config a trainer checkpoint was written with (optionally edited), as a dict."""
+    _, meta = load_checkpoint(path)
+    data = meta.get("config")
+    if not isinstance(data, dict):
+        raise CheckpointError(f"checkpoint {path}: no config in metadata")
+    return config_edit(data) if config_edit is not None else data

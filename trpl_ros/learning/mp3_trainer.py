@@ -28,8 +28,8 @@ import torch
 
 from trpl_ros.learning.algorithms import make_optimizers, policy_update
 from trpl_ros.learning.algorithms.mp3 import SegmentSampler, mp3_batch
-from trpl_ros.learning.checkpoint import (CheckpointError, load_checkpoint, load_module, load_optimizer,
-                                          module_tensors, optimizer_tensors, save_checkpoint)
+from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
+                                          load_optimizers, module_tensors, optimizer_tensors, save_checkpoint)
 from trpl_ros.learning.config import ConfigError, from_dict, to_dict
 from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
 from trpl_ros.learning.mp3_config import MP3ExperimentConfig
@@ -245,15 +245,11 @@ class MP3Trainer:
             if key not in meta:
                 raise CheckpointError(f"checkpoint {path}: not a training checkpoint (no '{key}')")
         load_module("policy", self.policy, tensors, path)
-        nets = [("policy", self.optimizers.policy)]
+        optimizers = {"policy": self.optimizers.policy}
         if self.value is not None:
             load_module("value", self.value, tensors, path)
-            nets.append(("value", self.optimizers.value))
-        for name, optimizer in nets:
-            try:
-                load_optimizer(f"optim/{name}", optimizer, tensors, meta["optimizer_param_groups"][name])
-            except (KeyError, ValueError, RuntimeError) as err:
-                raise CheckpointError(f"checkpoint {path}: optimizer '{name}' does not match ({err})") from None
+            optimizers["value"] = self.optimizers.value
+        load_optimizers(path, optimizers, tensors, meta)
         self.generator.set_state(tensors["rng/generator"])
         torch.set_rng_state(tensors["rng/torch"])
         self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])
@@ -263,12 +259,7 @@ class MP3Trainer:
     def from_checkpoint(cls, path: str | Path, make_rollouts: Callable, config_edit: Optional[Callable] = None,
                         **kwargs) -> "MP3Trainer":
         """A trainer resumed from ``path`` with the checkpoint's config (optionally edited)."""
-        _, meta = load_checkpoint(path)
-        data = meta.get("config")
-        if not isinstance(data, dict):
-            raise CheckpointError(f"checkpoint {path}: no config in metadata")
-        if config_edit is not None:
-            data = config_edit(data)
+        data = checkpoint_config(path, config_edit)
         trainer = cls(from_dict(MP3ExperimentConfig, data), make_rollouts, **kwargs)
         trainer.load_state(path)
         return trainer

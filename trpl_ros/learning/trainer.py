@@ -25,8 +25,8 @@ import torch
 import trpl_ros.learning.envs  # noqa: F401  (registers the built-in test problems)
 from trpl_ros.learning.algorithms import (OnPolicyBatch, RewardScaler, gae, make_optimizers,
                                           policy_update)
-from trpl_ros.learning.checkpoint import (CheckpointError, load_checkpoint, load_module, load_optimizer,
-                                          module_tensors, optimizer_tensors, save_checkpoint)
+from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
+                                          load_optimizers, module_tensors, optimizer_tensors, save_checkpoint)
 from trpl_ros.learning.config import ExperimentConfig, from_dict, to_dict
 from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
 from trpl_ros.learning.projections import gaussian_entropy, target_entropy
@@ -321,12 +321,7 @@ class Trainer:
         load_module("policy", self.policy, tensors, path)
         load_module("value", self.value, tensors, path)
         load_module("reward_scaler", self.reward_scaler, tensors, path)
-        for name in ("policy", "value"):
-            try:
-                load_optimizer(f"optim/{name}", getattr(self.optimizers, name), tensors,
-                               meta["optimizer_param_groups"][name])
-            except (KeyError, ValueError, RuntimeError) as err:
-                raise CheckpointError(f"checkpoint {path}: optimizer '{name}' does not match ({err})") from None
+        load_optimizers(path, {"policy": self.optimizers.policy, "value": self.optimizers.value}, tensors, meta)
         self.generator.set_state(tensors["rng/generator"])
         torch.set_rng_state(tensors["rng/torch"])
         self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])
@@ -336,12 +331,7 @@ class Trainer:
     def from_checkpoint(cls, path: str | Path, config_edit: Optional[Callable[[dict], dict]] = None,
                         **kwargs) -> "Trainer":
         """A trainer resumed from ``path``, using the checkpoint's config (optionally edited)."""
-        _, meta = load_checkpoint(path)
-        data = meta.get("config")
-        if not isinstance(data, dict):
-            raise CheckpointError(f"checkpoint {path}: no config in metadata")
-        if config_edit is not None:
-            data = config_edit(data)
+        data = checkpoint_config(path, config_edit)
         trainer = cls(from_dict(ExperimentConfig, data), **kwargs)
         trainer.load_state(path)
         return trainer

@@ -27,8 +27,8 @@ import yaml
 
 import trpl_ros.learning.envs  # noqa: F401  (registers the built-in test problems)
 from trpl_ros.learning.algorithms.vlearn import ReplayBatch, ReplayBuffer, VlearnConfig, make_agent, squash
-from trpl_ros.learning.checkpoint import (CheckpointError, load_checkpoint, load_module, load_optimizer,
-                                          module_tensors, optimizer_tensors, save_checkpoint)
+from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
+                                          load_optimizers, module_tensors, optimizer_tensors, save_checkpoint)
 from trpl_ros.learning.config import (ConfigError, EnvConfig, PolicyConfig, ValueConfig, apply_overrides,
                                       from_dict, to_dict)
 from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
@@ -274,12 +274,8 @@ class VlearnTrainer:
         if meta.get("algorithm") != "vlearn":
             raise CheckpointError(f"checkpoint {path}: not a Vlearn training checkpoint")
         load_module("agent", self.agent, tensors, path)
-        for name in ("policy", "critic"):
-            try:
-                load_optimizer(f"optim/{name}", getattr(self.agent, f"{name}_optimizer"), tensors,
-                               meta["optimizer_param_groups"][name])
-            except (KeyError, ValueError, RuntimeError) as err:
-                raise CheckpointError(f"checkpoint {path}: optimizer '{name}' does not match ({err})") from None
+        load_optimizers(path, {name: getattr(self.agent, f"{name}_optimizer") for name in ("policy", "critic")},
+                        tensors, meta)
         if "buffer/obs" in tensors:
             try:
                 self.buffer.load_state_tensors(tensors, "buffer")
@@ -294,12 +290,7 @@ class VlearnTrainer:
     def from_checkpoint(cls, path: str | Path, config_edit: Optional[Callable[[dict], dict]] = None,
                         **kwargs) -> "VlearnTrainer":
         """A trainer resumed from ``path``, using the checkpoint's config (optionally edited)."""
-        _, meta = load_checkpoint(path)
-        data = meta.get("config")
-        if not isinstance(data, dict):
-            raise CheckpointError(f"checkpoint {path}: no config in metadata")
-        if config_edit is not None:
-            data = config_edit(data)
+        data = checkpoint_config(path, config_edit)
         trainer = cls(from_dict(VlearnExperimentConfig, data), **kwargs)
         trainer.load_state(path)
         return trainer
