@@ -26,7 +26,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import torch
 
@@ -64,44 +64,49 @@ def _evaluate_mp3(path: Path, tensors, meta, episodes: Optional[int], seed: Opti
     return n, seed, evaluate_skill(cfg, skill, n, seed)
 
 
-def _evaluate_vlearn(path: Path, tensors, meta, episodes: Optional[int], seed: Optional[int]) -> tuple[int, int, dict]:
+def _evaluate_on_envs(cfg, episodes: Optional[int], seed: Optional[int], make_actor: Callable) -> tuple[int, int, dict]:
+    """Deterministic evaluation of a Gymnasium-env checkpoint: ``make_actor(envs)`` rebuilds the
+    acting network from the checkpoint; episodes and seed default to the run's own."""
     from trpl_ros.cli.train import ensure_registered
     from trpl_ros.learning.trainer import evaluate_policy, make_vector_env
+
+    torch.set_num_threads(cfg.trainer.torch_threads)
+    n = episodes or cfg.trainer.eval_episodes
+    seed = cfg.seed if seed is None else seed
+    ensure_registered(cfg.env.id)
+    envs = make_vector_env(cfg.env.id, n, cfg.env.kwargs)
+    try:
+        return n, seed, evaluate_policy(make_actor(envs), envs, seed)
+    finally:
+        envs.close()
+
+
+def _evaluate_vlearn(path: Path, tensors, meta, episodes: Optional[int], seed: Optional[int]) -> tuple[int, int, dict]:
     from trpl_ros.learning.vlearn_trainer import VlearnExperimentConfig, build_agent, evaluation_actor
 
     cfg = from_dict(VlearnExperimentConfig, meta["config"])
-    torch.set_num_threads(cfg.trainer.torch_threads)
-    n = episodes or cfg.trainer.eval_episodes
-    seed = cfg.seed if seed is None else seed
-    ensure_registered(cfg.env.id)
-    envs = make_vector_env(cfg.env.id, n, cfg.env.kwargs)
-    try:
+
+    def make_actor(envs):
         agent = build_agent(cfg, envs.single_observation_space.shape[0], envs.single_action_space.shape[0])
         load_module("agent", agent, tensors, path)
         agent.eval()
-        actor = evaluation_actor(agent.policy, envs.single_action_space, cfg.algorithm.squash)
-        return n, seed, evaluate_policy(actor, envs, seed)
-    finally:
-        envs.close()
+        return evaluation_actor(agent.policy, envs.single_action_space, cfg.algorithm.squash)
+
+    return _evaluate_on_envs(cfg, episodes, seed, make_actor)
 
 
 def _evaluate_step(path: Path, tensors, meta, episodes: Optional[int], seed: Optional[int]) -> tuple[int, int, dict]:
-    from trpl_ros.cli.train import ensure_registered
-    from trpl_ros.learning.trainer import build_policy, evaluate_policy, make_vector_env
+    from trpl_ros.learning.trainer import build_policy
 
     cfg = from_dict(ExperimentConfig, meta["config"])
-    torch.set_num_threads(cfg.trainer.torch_threads)
-    n = episodes or cfg.trainer.eval_episodes
-    seed = cfg.seed if seed is None else seed
-    ensure_registered(cfg.env.id)
-    envs = make_vector_env(cfg.env.id, n, cfg.env.kwargs)
-    try:
+
+    def make_actor(envs):
         policy = build_policy(cfg, envs.single_observation_space.shape[0], envs.single_action_space.shape[0])
         load_module("policy", policy, tensors, path)
         policy.eval()
-        return n, seed, evaluate_policy(policy, envs, seed)
-    finally:
-        envs.close()
+        return policy
+
+    return _evaluate_on_envs(cfg, episodes, seed, make_actor)
 
 
 _EVALUATORS = {"mp3": _evaluate_mp3, "vlearn": _evaluate_vlearn, "step": _evaluate_step}

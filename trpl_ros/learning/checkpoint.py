@@ -120,6 +120,16 @@ def load_optimizer(prefix: str, optimizer: torch.optim.Optimizer, tensors: dict[
     optimizer.load_state_dict({"state": state, "param_groups": param_groups})
 
 
+def optimizers_tensors(optimizers: dict[str, torch.optim.Optimizer]) -> tuple[dict[str, torch.Tensor], dict]:
+    """Each ``name -> optimizer`` flattened as ``optim/<name>/...`` tensors, plus the JSON param
+    groups by name (the ``optimizer_param_groups`` entry of a trainer checkpoint)."""
+    tensors, groups = {}, {}
+    for name, optimizer in optimizers.items():
+        opt_tensors, groups[name] = optimizer_tensors(f"optim/{name}", optimizer)
+        tensors.update(opt_tensors)
+    return tensors, groups
+
+
 def load_optimizers(path: str | Path, optimizers: dict[str, torch.optim.Optimizer],
                     tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
     """Restore each ``name -> optimizer`` saved as ``optim/<name>`` by a trainer; a mismatch is a

@@ -29,7 +29,7 @@ import torch
 from trpl_ros.learning.algorithms import make_optimizers, policy_update
 from trpl_ros.learning.algorithms.mp3 import SegmentSampler, mp3_batch
 from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
-                                          load_optimizers, module_tensors, optimizer_tensors, save_checkpoint)
+                                          load_optimizers, module_tensors, optimizers_tensors, save_checkpoint)
 from trpl_ros.learning.config import ConfigError, from_dict, to_dict
 from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
 from trpl_ros.learning.mp3_config import MP3ExperimentConfig
@@ -221,14 +221,12 @@ class MP3Trainer:
     def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         tensors = {**module_tensors("policy", self.policy),
                    "rng/generator": self.generator.get_state(), "rng/torch": torch.get_rng_state()}
-        groups = {}
-        nets = [("policy", self.optimizers.policy)]
+        optimizers = {"policy": self.optimizers.policy}
         if self.value is not None:
             tensors.update(module_tensors("value", self.value))
-            nets.append(("value", self.optimizers.value))
-        for name, optimizer in nets:
-            opt_tensors, groups[name] = optimizer_tensors(f"optim/{name}", optimizer)
-            tensors.update(opt_tensors)
+            optimizers["value"] = self.optimizers.value
+        opt_tensors, groups = optimizers_tensors(optimizers)
+        tensors.update(opt_tensors)
         meta = {"config": to_dict(self.cfg), "iteration": self.iteration, "env_steps": self.env_steps,
                 "best": self.best, "optimizer_param_groups": groups, "skill": self.skill_meta()}
         return tensors, meta

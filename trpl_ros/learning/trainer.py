@@ -26,7 +26,7 @@ import trpl_ros.learning.envs  # noqa: F401  (registers the built-in test proble
 from trpl_ros.learning.algorithms import (OnPolicyBatch, RewardScaler, gae, make_optimizers,
                                           policy_update)
 from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
-                                          load_optimizers, module_tensors, optimizer_tensors, save_checkpoint)
+                                          load_optimizers, module_tensors, optimizers_tensors, save_checkpoint)
 from trpl_ros.learning.config import ExperimentConfig, from_dict, to_dict
 from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
 from trpl_ros.learning.projections import gaussian_entropy, target_entropy
@@ -299,10 +299,8 @@ class Trainer:
         tensors = {**module_tensors("policy", self.policy), **module_tensors("value", self.value),
                    **module_tensors("reward_scaler", self.reward_scaler),
                    "rng/generator": self.generator.get_state(), "rng/torch": torch.get_rng_state()}
-        groups = {}
-        for name in ("policy", "value"):
-            opt_tensors, groups[name] = optimizer_tensors(f"optim/{name}", getattr(self.optimizers, name))
-            tensors.update(opt_tensors)
+        opt_tensors, groups = optimizers_tensors({"policy": self.optimizers.policy, "value": self.optimizers.value})
+        tensors.update(opt_tensors)
         meta = {"config": to_dict(self.cfg), "iteration": self.iteration, "env_steps": self.env_steps,
                 "best": self.best, "initial_entropy": self.initial_entropy, "optimizer_param_groups": groups}
         return tensors, meta

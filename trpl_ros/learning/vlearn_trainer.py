@@ -28,7 +28,7 @@ import yaml
 import trpl_ros.learning.envs  # noqa: F401  (registers the built-in test problems)
 from trpl_ros.learning.algorithms.vlearn import ReplayBatch, ReplayBuffer, VlearnConfig, make_agent, squash
 from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
-                                          load_optimizers, module_tensors, optimizer_tensors, save_checkpoint)
+                                          load_optimizers, module_tensors, optimizers_tensors, save_checkpoint)
 from trpl_ros.learning.config import (ConfigError, EnvConfig, PolicyConfig, ValueConfig, apply_overrides,
                                       from_dict, to_dict)
 from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
@@ -255,10 +255,9 @@ class VlearnTrainer:
                    "rng/torch": torch.get_rng_state()}
         if self.cfg.trainer.save_buffer:
             tensors.update(self.buffer.state_tensors("buffer"))
-        groups = {}
-        for name in ("policy", "critic"):
-            opt_tensors, groups[name] = optimizer_tensors(f"optim/{name}", getattr(self.agent, f"{name}_optimizer"))
-            tensors.update(opt_tensors)
+        opt_tensors, groups = optimizers_tensors({name: getattr(self.agent, f"{name}_optimizer")
+                                                  for name in ("policy", "critic")})
+        tensors.update(opt_tensors)
         meta = {"config": to_dict(self.cfg), "algorithm": "vlearn", "iteration": self.iteration,
                 "env_steps": self.env_steps, "best": self.best, "optimizer_param_groups": groups}
         return tensors, meta
