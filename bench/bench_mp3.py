@@ -1,26 +1,36 @@
 """MP3 benchmarks (issue 8): success IQM with 95% bootstrap CIs over seeds, at a stated
 env-step budget, one JSON line per figure; each figure is a ratio against a same-run baseline.
 
-    python bench/bench_mp3.py reach_sparse [--steps 3e5] [--seeds 0 1 2]
-    python bench/bench_mp3.py box_pushing_dense [--steps 2e7] [--seeds 0 1 2]
-    python bench/bench_mp3.py goal_switch [--steps ...]
+Each (figure, method, seed) is one job, so the runs of a figure can be spread over time and
+cores; a job writes ``<out>/<figure>/<method>_s<seed>.json`` (final evaluation + learning curve):
 
-Figures:
-- ``reach_sparse``: MP3-BB vs step-based PPO and TRPL on reach with the temporally sparse reward
+    python bench/bench_mp3.py run box_pushing_dense mp3bb --seed 1 --steps 1e7 [--eval-every 50]
+    python bench/bench_mp3.py run box_pushing_dense mp3bb --seed 0 --existing RUN_DIR   # import a past run
+    python bench/bench_mp3.py summarize box_pushing_dense [--steps 1e7] [--energy-png out.png]
+    python bench/bench_mp3.py all reach_sparse --steps 3e5          # every job, then summarize
+
+Figures and methods:
+- ``reach_sparse``: mp3bb vs step-based ppo and trpl on reach with the temporally sparse reward
   (thesis chapter 4: episodic learning keeps working where step-based methods degrade). Ratio:
   MP3-BB IQM success / the better step-based IQM success (nan when all are 0).
-  Also writes the energy-vs-precision PNG (MP3-BB trained on dense vs sparse reward, thesis
-  fig. 4.4c) when ``--energy-png`` is given.
-- ``box_pushing_dense`` / ``box_pushing_sparse``: MP3-BB and MP3 (table B.2 configs) vs step-based PPO.
-- ``goal_switch``: MP3 vs MP3-BB on box pushing with a goal switch at 20 % of the episode.
+- ``box_pushing_dense`` / ``box_pushing_sparse``: mp3bb and mp3 (table B.2 configs) vs step-based
+  ppo; ratio MP3-BB / PPO.
+- ``goal_switch``: mp3 vs mp3bb on box pushing with a goal switch at 20 % of the episode; ratio
+  MP3 / MP3-BB.
+- ``reach_dense``: MP3-BB alone (the dense half of the energy plot).
+``summarize box_pushing_dense --energy-png F`` (or ``reach_sparse``) also draws energy vs final
+position error of the MP3-BB runs on the dense and the temporally sparse reward (thesis fig.
+4.4c) from both figures' stored results.
 
-Budgets are env steps per run; a run stops at the first iteration that reaches them. Success
-is the final evaluation (deterministic mean action / weights, 20 fixed contexts).
+Budgets are env steps per run; a run stops at the first iteration that reaches them. Success is
+the final evaluation (deterministic mean action / weights, 20 fixed contexts); with
+``summarize --steps`` a longer run is read at the last evaluation of its curve within the budget.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import sys
 import time
@@ -39,8 +49,28 @@ from trpl_ros.learning.trainer import Trainer  # noqa: E402
 import trpl_ros.sim  # noqa: E402,F401  (registers the Gymnasium ids)
 
 CFG = ROOT / "config" / "experiments"
-COMMON = ["trainer.progress_bar=false", "trainer.tensorboard=false", "trainer.eval_every=0",
-          "trainer.checkpoint_every=0"]
+COMMON = ["trainer.progress_bar=false", "trainer.tensorboard=false", "trainer.checkpoint_every=0"]
+_REACH_STEP = ["env.num_envs=16", "trainer.samples_per_iteration=4096", "algorithm.num_minibatches=8",
+               "trainer.eval_episodes=20"]
+_BOX_ENV = {"dense": "trpl_ros/PandaBoxPushingDense-v0", "sparse": "trpl_ros/PandaBoxPushingTemporalSparse-v0"}
+_SWITCH = ["task.name=box_pushing_goal_switch"]
+
+# figure -> method -> (kind, config file, extra overrides); kind "mp3" or a step-based env id
+JOBS: dict[str, dict[str, tuple[str, str, list[str]]]] = {
+    "reach_dense": {"mp3bb": ("mp3", "mp3bb_reach.yaml", ["task.name=reach_dense"])},
+    "reach_sparse": {"mp3bb": ("mp3", "mp3bb_reach.yaml", ["task.name=reach_sparse"]),
+                     "ppo": ("trpl_ros/PandaReachSparse-v0", "ppo_reach.yaml", _REACH_STEP),
+                     "trpl": ("trpl_ros/PandaReachSparse-v0", "trpl_reach.yaml", _REACH_STEP)},
+    **{f"box_pushing_{r}": {"mp3bb": ("mp3", f"mp3bb_box_pushing_{r}.yaml", []),
+                            "mp3": ("mp3", f"mp3_box_pushing_{r}.yaml", []),
+                            "ppo": (_BOX_ENV[r], "ppo_box_pushing.yaml", [])} for r in ("dense", "sparse")},
+    "goal_switch": {"mp3": ("mp3", "mp3_box_pushing_dense.yaml", _SWITCH),
+                    "mp3bb": ("mp3", "mp3bb_box_pushing_dense.yaml", _SWITCH)},
+}
+# figure -> (subject, baselines) of the ratio
+RATIOS = {"reach_dense": ("mp3bb", []), "reach_sparse": ("mp3bb", ["ppo", "trpl"]), "box_pushing_dense": ("mp3bb", ["ppo"]),
+          "box_pushing_sparse": ("mp3bb", ["ppo"]), "goal_switch": ("mp3", ["mp3bb"])}
+DEFAULT_STEPS = {"reach_dense": 3e5, "reach_sparse": 3e5, "box_pushing_dense": 2e7, "box_pushing_sparse": 2e7, "goal_switch": 2e7}
 
 
 def iqm_ci(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
@@ -58,94 +88,163 @@ def iqm_ci(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, 
     return float(metrics.aggregate_iqm(scores[:, None])), float(lo), float(hi)
 
 
-def run(trainer, budget: int) -> dict:
-    """Train until ``budget`` env steps, then evaluate; returns the final eval metrics + steps."""
+def _evals(metrics: dict) -> dict:
+    return {k: float(v) for k, v in metrics.items() if k.startswith("eval/")}
+
+
+def train_job(figure: str, method: str, seed: int, budget: int, out: Path, eval_every: int) -> dict:
+    """Train one run until ``budget`` env steps; final evaluation + the curve of periodic ones."""
+    kind, config, extra = JOBS[figure][method]
+    overrides = COMMON + [f"seed={seed}", f"trainer.out_dir={out}", f"trainer.eval_every={eval_every}", *extra]
+    if kind == "mp3":
+        trainer = build_trainer(load_mp3_config(CFG / config, overrides + ["task.num_workers=1"]),
+                                default_callbacks=False)
+    else:
+        trainer = Trainer(load_config(CFG / config, overrides + [f"env.id={kind}"]), default_callbacks=False)
     t0 = time.perf_counter()
+    curve = []
     try:
         while trainer.env_steps < budget:
-            trainer.train_iteration()
-        metrics = trainer.evaluate()
+            metrics = trainer.train_iteration()
+            if "eval/success_rate" in metrics:
+                curve.append({"env_steps": trainer.env_steps, **_evals(metrics)})
+                print(json.dumps({"job": f"{figure}/{method}/s{seed}", **curve[-1]}), file=sys.stderr, flush=True)
+        final = _evals(trainer.evaluate())
     finally:
         trainer.close()
-    result = {**metrics, "env_steps": trainer.env_steps, "wall_s": time.perf_counter() - t0}
-    print(json.dumps({"run": trainer.cfg.name, "seed": trainer.cfg.seed, **result}), file=sys.stderr, flush=True)
-    return result
+    curve.append({"env_steps": trainer.env_steps, **final})
+    return {"figure": figure, "method": method, "seed": seed, "env_steps": trainer.env_steps,
+            "wall_s": time.perf_counter() - t0, "final": final, "curve": curve}
 
 
-def step_based(config: str, env_id: str, seed: int, budget: int, out: Path, extra=()) -> dict:
-    cfg = load_config(CFG / config, COMMON + [f"seed={seed}", f"env.id={env_id}", f"trainer.out_dir={out}",
-                                              *extra])
-    return run(Trainer(cfg, default_callbacks=False), budget)
+def import_job(figure: str, method: str, seed: int, run_dir: Path) -> dict:
+    """A job result from a past training run's ``progress.csv`` (its periodic evaluations)."""
+    with open(run_dir / "progress.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("eval/success_rate")]
+    if not rows:
+        raise SystemExit(f"{run_dir}/progress.csv has no evaluations; train with trainer.eval_every > 0")
+    curve = [{"env_steps": int(float(r["env_steps"])),
+              **{k: float(v) for k, v in r.items() if k.startswith("eval/") and v not in ("", None)}} for r in rows]
+    return {"figure": figure, "method": method, "seed": seed, "env_steps": curve[-1]["env_steps"],
+            "wall_s": float("nan"), "final": {k: v for k, v in curve[-1].items() if k != "env_steps"},
+            "curve": curve, "imported_from": str(run_dir)}
 
 
-def mp3(config: str, seed: int, budget: int, out: Path, extra=()) -> dict:
-    cfg = load_mp3_config(CFG / config, COMMON + [f"seed={seed}", f"trainer.out_dir={out}", *extra])
-    return run(build_trainer(cfg, default_callbacks=False), budget)
+def at_budget(result: dict, budget: int | None) -> dict:
+    """The evaluation of ``result`` at ``budget``: the last curve point within it (or the final)."""
+    if budget is None:
+        return {"env_steps": result["env_steps"], **result["final"]}
+    points = [c for c in result["curve"] if c["env_steps"] <= budget]
+    if not points:
+        raise SystemExit(f"{result['figure']}/{result['method']}/s{result['seed']}: no evaluation within "
+                         f"{budget:.3g} env steps (first at {result['curve'][0]['env_steps']})")
+    return points[-1]
 
 
-def summarize(name: str, runs: dict[str, list[dict]], budget: int, baseline: list[str], subject: str) -> dict:
+def load_results(out: Path, figure: str) -> dict[str, list[dict]]:
+    runs: dict[str, list[dict]] = {}
+    for path in sorted((out / figure).glob("*_s*.json")):
+        result = json.loads(path.read_text())
+        runs.setdefault(result["method"], []).append(result)
+    return runs
+
+
+def summarize(figure: str, runs: dict[str, list[dict]], budget: int | None) -> dict:
+    subject, baseline = RATIOS[figure]
     methods = {}
     for method, results in runs.items():
-        success = np.array([r["eval/success_rate"] for r in results])
+        points = [at_budget(r, budget) for r in results]
+        success = np.array([p["eval/success_rate"] for p in points])
         iqm, lo, hi = iqm_ci(success)
+        mean = lambda key: float(np.mean([p.get(key, np.nan) for p in points]))  # noqa: E731
         methods[method] = {"success_iqm": iqm, "ci95": [lo, hi], "success_per_seed": success.tolist(),
+                           "seeds": [r["seed"] for r in results],
+                           "env_steps_per_seed": [p["env_steps"] for p in points],
                            # step-based evaluations report neither (nan there)
-                           "final_position_error_m": float(np.mean([r.get("eval/final_position_error_m", np.nan)
-                                                                    for r in results])),
-                           "energy_mean": float(np.mean([r.get("eval/energy_mean", np.nan) for r in results])),
-                           "env_steps_mean": float(np.mean([r["env_steps"] for r in results])),
-                           "wall_s_mean": float(np.mean([r["wall_s"] for r in results]))}
-        if "eval/jerk_rms" in results[0]:
-            methods[method]["jerk_rms_rad_s3"] = float(np.mean([r["eval/jerk_rms"] for r in results]))
-    base = max(methods[m]["success_iqm"] for m in baseline)
-    top = methods[subject]["success_iqm"]
-    ratio = top / base if base > 0 else (float("inf") if top > 0 else float("nan"))
-    return {"figure": name, "env_step_budget": budget, "seeds": len(next(iter(runs.values()))),
-            "ratio": ratio, "ratio_of": f"{subject} / best of {baseline} (success IQM)", "methods": methods}
+                           "final_position_error_m": mean("eval/final_position_error_m"),
+                           "energy_mean": mean("eval/energy_mean"), "jerk_rms_rad_s3": mean("eval/jerk_rms"),
+                           "return_mean": mean("eval/return_mean")}
+    present = [m for m in baseline if m in methods]
+    base = max((methods[m]["success_iqm"] for m in present), default=float("nan"))
+    top = methods[subject]["success_iqm"] if subject in methods else float("nan")
+    ratio = top / base if base > 0 else (float("inf") if top > 0 and present else float("nan"))
+    return {"figure": f"{figure}_{subject}_vs_{'_'.join(baseline)}", "env_step_budget": budget,
+            "ratio": ratio, "ratio_of": f"{subject} / best of {present} (success IQM)", "methods": methods}
+
+
+def energy_png(out: Path, budget: int | None, path: Path, family: str) -> dict:
+    """Energy vs final position error of MP3-BB trained on the dense vs the temporally sparse
+    reward of ``family`` (reach or box_pushing), per seed (thesis fig. 4.4c)."""
+    from trpl_ros.learning.plots import plot_energy_vs_precision
+
+    points, summary = {}, {}
+    for reward in ("dense", "sparse"):
+        results = load_results(out, f"{family}_{reward}").get("mp3bb", [])
+        if not results:
+            continue
+        evals = [at_budget(r, budget) for r in results]
+        energy = [e["eval/energy_mean"] for e in evals]
+        error = [e["eval/final_position_error_m"] for e in evals]
+        points[f"MP3-BB {reward} ({len(evals)} seeds)"] = (energy, error)
+        summary[reward] = {"energy_mean": float(np.mean(energy)), "final_position_error_m": float(np.mean(error)),
+                           "success_per_seed": [e["eval/success_rate"] for e in evals]}
+    if not points:
+        raise SystemExit(f"no MP3-BB results for {family}_dense / {family}_sparse under {out}")
+    plot_energy_vs_precision(points, path, f"{family.replace('_', ' ')}, MP3-BB: energy vs precision")
+    ratio = (summary["sparse"]["energy_mean"] / summary["dense"]["energy_mean"]
+             if len(summary) == 2 else float("nan"))
+    return {"figure": f"{family}_energy_sparse_over_dense", "env_step_budget": budget, "ratio": ratio,
+            "png": str(path), **summary}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("figure", choices=["reach_sparse", "box_pushing_dense", "box_pushing_sparse", "goal_switch"])
-    ap.add_argument("--steps", type=float, default=None, help="env-step budget per run")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--out", type=Path, default=Path("/tmp/bench_mp3"))
-    ap.add_argument("--energy-png", type=Path, default=None)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    run_p = sub.add_parser("run", help="train (or import) one (figure, method, seed) job")
+    run_p.add_argument("figure", choices=list(JOBS))
+    run_p.add_argument("method")
+    run_p.add_argument("--seed", type=int, default=0)
+    run_p.add_argument("--existing", type=Path, default=None, help="import this run dir instead of training")
+    all_p = sub.add_parser("all", help="every method and seed of a figure, then summarize")
+    all_p.add_argument("figure", choices=list(JOBS))
+    all_p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    sum_p = sub.add_parser("summarize", help="one JSON line from the stored jobs of a figure")
+    sum_p.add_argument("figure", choices=list(JOBS))
+    sum_p.add_argument("--energy-png", type=Path, default=None)
+    for p in (run_p, all_p, sum_p):
+        p.add_argument("--steps", type=float, default=None, help="env-step budget per run")
+        p.add_argument("--out", type=Path, default=Path("bench/results/mp3"))
+    for p in (run_p, all_p):
+        p.add_argument("--eval-every", type=int, default=50, help="iterations between curve evaluations")
     args = ap.parse_args()
-    out = args.out
-    if args.figure == "reach_sparse":
-        budget = int(args.steps or 3e5)
-        env, small = "trpl_ros/PandaReachSparse-v0", ["env.num_envs=16", "trainer.samples_per_iteration=4096",
-                                                       "algorithm.num_minibatches=8", "trainer.eval_episodes=20"]
-        runs = {"mp3bb": [mp3("mp3bb_reach.yaml", s, budget, out / f"bb{s}", ["task.name=reach_sparse"])
-                          for s in args.seeds],
-                "ppo": [step_based("ppo_reach.yaml", env, s, budget, out / f"ppo{s}", small) for s in args.seeds],
-                "trpl": [step_based("trpl_reach.yaml", env, s, budget, out / f"trpl{s}", small) for s in args.seeds]}
-        print(json.dumps(summarize("reach_sparse_mp3bb_vs_step_based", runs, budget, ["ppo", "trpl"], "mp3bb")),
-              flush=True)
-        if args.energy_png:
-            from trpl_ros.learning.plots import plot_energy_vs_precision
-            points = {}
-            for task in ("reach_dense", "reach_sparse"):
-                res = [mp3("mp3bb_reach.yaml", s, budget, out / f"ep_{task}{s}", [f"task.name={task}"])
-                       for s in args.seeds]
-                points[f"MP3-BB {task.split('_')[1]}"] = ([r["eval/energy_mean"] for r in res],
-                                                          [r["eval/final_position_error_m"] for r in res])
-            plot_energy_vs_precision(points, args.energy_png, "reach: energy vs precision (per seed)")
-    elif args.figure in ("box_pushing_dense", "box_pushing_sparse"):
-        budget = int(args.steps or 2e7)
-        suffix = args.figure.split("_")[-1]
-        env = {"dense": "trpl_ros/PandaBoxPushingDense-v0", "sparse": "trpl_ros/PandaBoxPushingTemporalSparse-v0"}[suffix]
-        runs = {"mp3bb": [mp3(f"mp3bb_box_pushing_{suffix}.yaml", s, budget, out / f"bb{s}") for s in args.seeds],
-                "mp3": [mp3(f"mp3_box_pushing_{suffix}.yaml", s, budget, out / f"mp3{s}") for s in args.seeds],
-                "ppo": [step_based("ppo_box_pushing.yaml", env, s, budget, out / f"ppo{s}") for s in args.seeds]}
-        print(json.dumps(summarize(f"{args.figure}_mp3_vs_ppo", runs, budget, ["ppo"], "mp3bb")), flush=True)
-    else:
-        budget = int(args.steps or 2e7)
-        switch = ["task.name=box_pushing_goal_switch"]
-        runs = {"mp3": [mp3("mp3_box_pushing_dense.yaml", s, budget, out / f"mp3{s}", switch) for s in args.seeds],
-                "mp3bb": [mp3("mp3bb_box_pushing_dense.yaml", s, budget, out / f"bb{s}", switch) for s in args.seeds]}
-        print(json.dumps(summarize("goal_switch_mp3_vs_mp3bb", runs, budget, ["mp3bb"], "mp3")), flush=True)
+    budget = int(args.steps) if args.steps else None
+    if args.cmd in ("run", "all"):
+        methods = [args.method] if args.cmd == "run" else list(JOBS[args.figure])
+        if args.cmd == "run" and args.method not in JOBS[args.figure]:
+            ap.error(f"method: {args.figure} has {sorted(JOBS[args.figure])}, not {args.method!r}")
+        seeds = [args.seed] if args.cmd == "run" else args.seeds
+        for method in methods:
+            for seed in seeds:
+                dest = args.out / args.figure / f"{method}_s{seed}.json"
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                if args.cmd == "run" and args.existing:
+                    result = import_job(args.figure, method, seed, args.existing)
+                else:
+                    result = train_job(args.figure, method, seed, budget or int(DEFAULT_STEPS[args.figure]),
+                                       Path("/tmp/bench_mp3_runs") / args.figure / f"{method}_s{seed}",
+                                       args.eval_every)
+                dest.write_text(json.dumps(result, indent=1))
+                print(json.dumps({"job": dest.name, "env_steps": result["env_steps"], **result["final"]}),
+                      file=sys.stderr, flush=True)
+        if args.cmd == "run":
+            return 0
+    runs = load_results(args.out, args.figure)
+    if not runs:
+        raise SystemExit(f"no results under {args.out / args.figure}; run the jobs first")
+    print(json.dumps(summarize(args.figure, runs, budget)), flush=True)
+    if args.cmd == "summarize" and args.energy_png:
+        family = "box_pushing" if args.figure.startswith("box_pushing") else "reach"
+        print(json.dumps(energy_png(args.out, budget, args.energy_png, family)), flush=True)
     return 0
 
 

@@ -33,12 +33,24 @@ def test_ledger_accepts_each_sequence_once_and_counts_gaps_stale_and_duplicates(
                 ledger.admit(meta(8), 0, problem="bad shapes")[0], ledger.admit({"source": "/env0"}, 0)[0]]
     assert verdicts == ["accepted", "accepted", "duplicate", "accepted", "stale", "ahead", "evaluation",
                         "rejected", "rejected"]
-    assert ledger.counts == {"accepted": 3, "stale": 1, "ahead": 1, "evaluation": 1, "duplicate": 1, "lost": 2,
-                             "before_start": 0, "rejected": 2}
+    assert ledger.counts == {"accepted": 3, "off_policy": 0, "stale": 1, "ahead": 1, "evaluation": 1,
+                             "duplicate": 1, "lost": 2, "before_start": 0, "rejected": 2}
     assert ledger.last_sequences() == {"/env0": 8}
     # Every heard sequence 0..8 is in exactly one bucket, or lost (2, 3); the duplicate is extra.
     c = ledger.counts
     assert c["accepted"] + c["stale"] + c["ahead"] + c["evaluation"] + (c["rejected"] - 1) + c["lost"] == 9
+
+
+def test_an_off_policy_ledger_accepts_every_version_and_counts_the_others():
+    ledger = EpisodeLedger()
+    verdicts = [ledger.admit(meta(0, version=3), 3, off_policy=True)[0],
+                ledger.admit(meta(1, version=0), 3, off_policy=True)[0],
+                ledger.admit(meta(2, version=5), 3, off_policy=True)[0],
+                ledger.admit(meta(3, version=3, deterministic=True), 3, off_policy=True)[0],
+                ledger.admit(meta(3, version=1), 3, off_policy=True)[0]]
+    assert verdicts == ["accepted", "accepted", "accepted", "evaluation", "duplicate"]
+    c = ledger.counts
+    assert (c["accepted"], c["off_policy"], c["stale"], c["ahead"], c["evaluation"], c["duplicate"]) == (3, 2, 0, 0, 1, 1)
 
 
 def test_a_source_first_heard_late_counts_before_start_not_lost():

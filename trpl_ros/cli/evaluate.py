@@ -53,10 +53,10 @@ def checkpoint_kind(meta: dict[str, Any]) -> str:
 
 def _evaluate_mp3(path: Path, tensors, meta, episodes: Optional[int], seed: Optional[int]) -> tuple[int, int, dict]:
     from trpl_ros.cli.mp3_wiring import evaluate_skill
-    from trpl_ros.learning.mp3_config import MP3ExperimentConfig
+    from trpl_ros.cli.mp3_wiring import experiment_config
     from trpl_ros.learning.mp3_skill import skill_from_parts
 
-    cfg = from_dict(MP3ExperimentConfig, meta["config"])
+    cfg = experiment_config(meta["config"])
     skill = skill_from_parts(tensors, meta, str(path))
     torch.set_num_threads(cfg.trainer.torch_threads)
     n = episodes or cfg.trainer.eval_episodes

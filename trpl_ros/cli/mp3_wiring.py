@@ -134,9 +134,24 @@ def make_recorder(cfg: MP3ExperimentConfig) -> Callable:
     return lambda policy, mp, num_episodes, seed: record_episodes(config, policy, mp, num_episodes, seed).q
 
 
-def build_trainer(cfg: MP3ExperimentConfig, **kwargs) -> MP3Trainer:
-    """An ``MP3Trainer`` on the simulated task, with the jerk recorder."""
-    return MP3Trainer(cfg, make_rollouts, recorder=make_recorder(cfg), **kwargs)
+def _trainer_class(cfg) -> type:
+    from trpl_ros.learning.mp3_vlearn import MP3VlearnExperimentConfig, MP3VlearnTrainer
+
+    return MP3VlearnTrainer if isinstance(cfg, MP3VlearnExperimentConfig) else MP3Trainer
+
+
+def experiment_config(data: dict):
+    """The typed config of a saved MP3 / weight-space Vlearn experiment mapping (checkpoint metadata)."""
+    from trpl_ros.learning.config import from_dict
+    from trpl_ros.learning.mp3_vlearn import MP3VlearnExperimentConfig, is_mp3_vlearn_data
+
+    return from_dict(MP3VlearnExperimentConfig if is_mp3_vlearn_data(data) else MP3ExperimentConfig, data)
+
+
+def build_trainer(cfg, **kwargs):
+    """An ``MP3Trainer`` (or ``MP3VlearnTrainer`` for an ``mp3_vlearn`` config) on the simulated
+    task, with the jerk recorder."""
+    return _trainer_class(cfg)(cfg, make_rollouts, recorder=make_recorder(cfg), **kwargs)
 
 
 def evaluate_skill(cfg: MP3ExperimentConfig, skill: Skill, num_episodes: int, seed: int) -> dict[str, float]:
@@ -157,11 +172,11 @@ def evaluate_skill(cfg: MP3ExperimentConfig, skill: Skill, num_episodes: int, se
         pool.close()
 
 
-def resume_trainer(path, config_edit=None, **kwargs) -> MP3Trainer:
-    """An ``MP3Trainer`` resumed from checkpoint ``path``."""
+def resume_trainer(path, config_edit=None, **kwargs):
+    """An ``MP3Trainer`` (or ``MP3VlearnTrainer``) resumed from checkpoint ``path``."""
     from trpl_ros.learning.checkpoint import load_checkpoint
-    from trpl_ros.learning.config import from_dict
 
     data = load_checkpoint(path)[1]["config"]
-    recorder = make_recorder(from_dict(MP3ExperimentConfig, config_edit(dict(data)) if config_edit else data))
-    return MP3Trainer.from_checkpoint(path, make_rollouts, config_edit=config_edit, recorder=recorder, **kwargs)
+    cfg = experiment_config(config_edit(dict(data)) if config_edit else data)
+    return _trainer_class(cfg).from_checkpoint(path, make_rollouts, config_edit=config_edit,
+                                               recorder=make_recorder(cfg), **kwargs)

@@ -1,5 +1,6 @@
 """``train``: run an experiment from a YAML config (or resume one): on-policy PPO / TRPL, or
-off-policy Vlearn when the config says ``algorithm: {name: vlearn}``.
+off-policy Vlearn when the config says ``algorithm: {name: vlearn}``, MP3 / MP3-BB for
+``{name: mp3}`` and Vlearn on MP segments (weight space) for ``{name: mp3_vlearn}``.
 
     train --config config/experiments/ppo_bandit_tiny.yaml [--set key=value ...] [--seed N]
           [--out DIR] [--resume PATH]
@@ -52,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     # Imported here so that `train --help` stays fast.
     from trpl_ros.learning.trainer import Trainer
     from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config
+    from trpl_ros.learning.mp3_vlearn import is_mp3_vlearn_data, load_mp3_vlearn_config
     from trpl_ros.learning.vlearn_trainer import (VlearnTrainer, is_vlearn_config, load_vlearn_config,
                                                   read_config_data)
     try:
@@ -63,20 +65,22 @@ def main(argv: list[str] | None = None) -> int:
             saved = read_meta(args.resume).get("config", {})
             ensure_registered(str(saved.get("env", {}).get("id", "")))
             trainer_cls = VlearnTrainer if is_vlearn_config(saved) else Trainer
-            if is_mp3_data(saved):  # MP3 trainers are wired to the simulation there
+            if is_mp3_data(saved) or is_mp3_vlearn_data(saved):  # wired to the simulation there
                 trainer = importlib.import_module("trpl_ros.cli.mp3_wiring").resume_trainer(args.resume, edit)
             else:
                 trainer = trainer_cls.from_checkpoint(args.resume, config_edit=edit)
         else:
             data = read_config_data(args.config, overrides)
-            if is_mp3_data(data):  # algorithm.name: mp3
+            episodic = is_mp3_data(data) or is_mp3_vlearn_data(data)
+            if episodic:  # algorithm.name: mp3 | mp3_vlearn
+                load = load_mp3_config if is_mp3_data(data) else load_mp3_vlearn_config
                 trainer = importlib.import_module("trpl_ros.cli.mp3_wiring").build_trainer(
-                    load_mp3_config(args.config, overrides))
+                    load(args.config, overrides))
             elif is_vlearn_config(data):  # algorithm.name: vlearn
                 cfg, trainer_cls = load_vlearn_config(args.config, overrides), VlearnTrainer
             else:
                 cfg, trainer_cls = load_config(args.config, overrides), Trainer
-            if not is_mp3_data(data):
+            if not episodic:
                 ensure_registered(cfg.env.id)
                 trainer = trainer_cls(cfg)
         out = trainer.out_dir

@@ -170,8 +170,13 @@ def skill_meta(task: str, task_overrides: dict, horizon: int, control_dt_s: floa
 
 
 def _policy_from_meta(p: dict) -> GaussianPolicy:
-    return GaussianPolicy(p["obs_dim"], p["act_dim"], p["hidden"], p["activation"], p["cov_type"],
-                          p["contextual_std"], p["init_std"], p["min_std"], p["normalize_obs"], p["obs_clip"])
+    policy = GaussianPolicy(p["obs_dim"], p["act_dim"], p["hidden"], p["activation"], p["cov_type"],
+                            p["contextual_std"], p["init_std"], p["min_std"], p["normalize_obs"], p["obs_clip"])
+    if p.get("layer_norm"):  # weight-space Vlearn policies (mp3_vlearn) carry a LayerNorm
+        from trpl_ros.learning.algorithms.vlearn import with_layer_norm
+
+        policy.trunk = with_layer_norm(policy.trunk)
+    return policy
 
 
 def skill_from_parts(tensors: dict[str, torch.Tensor], meta: dict[str, Any], where: str = "payload") -> Skill:

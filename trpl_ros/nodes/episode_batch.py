@@ -5,7 +5,8 @@
 expected number, so a record is *accepted* once, a repeated number is a *duplicate* (ignored)
 and a jump is counted as *lost*. On-policy: a record whose ``policy_version`` is older than the
 learner's current version is *stale* (dropped and counted); a newer one is *ahead* (a learner
-that restarted behind its planners; dropped and counted). A source first heard at sequence n > 0
+that restarted behind its planners; dropped and counted). Off-policy (Vlearn) learners accept
+both and count them as *off_policy*. A source first heard at sequence n > 0
 (it published before this learner listened; the topic is volatile) counts n as
 ``before_start``, not as lost.
 
@@ -24,7 +25,7 @@ import torch
 
 from trpl_ros.learning.algorithms.mp3 import SegmentSampler
 
-COUNTS = ("accepted", "stale", "ahead", "evaluation", "duplicate", "lost", "before_start", "rejected")
+COUNTS = ("accepted", "off_policy", "stale", "ahead", "evaluation", "duplicate", "lost", "before_start", "rejected")
 
 
 @dataclass
@@ -49,7 +50,7 @@ class EpisodeLedger:
     counts: dict = field(default_factory=lambda: {k: 0 for k in COUNTS})
     accepted_by_source: dict = field(default_factory=dict)
 
-    def admit(self, meta: dict, version: int, problem: str = "") -> tuple[str, str]:
+    def admit(self, meta: dict, version: int, problem: str = "", off_policy: bool = False) -> tuple[str, str]:
         """Classify a record's ``meta`` (source, sequence, policy_version, deterministic) against
         the learner's current policy ``version``; returns (verdict, one-line reason).
 
@@ -57,6 +58,9 @@ class EpisodeLedger:
         mean-weights episode: not a sample of the behaviour policy), ``duplicate``,
         ``rejected`` (``problem`` non-empty: the caller found the tensors unusable; the
         sequence still counts as heard); ``lost`` and ``before_start`` are counted on the side.
+        With ``off_policy`` (a Vlearn learner: each record carries its behaviour log-densities)
+        records of any other policy version are ``accepted`` too, and also counted as
+        ``off_policy``; nothing is stale or ahead then.
         """
         try:
             source, seq, ver = str(meta["source"]), int(meta["sequence"]), int(meta["policy_version"])
@@ -85,10 +89,12 @@ class EpisodeLedger:
         if meta.get("deterministic"):
             self.counts["evaluation"] += 1
             return "evaluation", note or "mean-weights (deterministic) episode"
-        if ver < version:
+        if ver != version and off_policy:
+            self.counts["off_policy"] += 1
+        elif ver < version:
             self.counts["stale"] += 1
             return "stale", note or f"policy version {ver} < current {version}"
-        if ver > version:
+        elif ver > version:
             self.counts["ahead"] += 1
             return "ahead", note or f"policy version {ver} > current {version}"
         self.counts["accepted"] += 1

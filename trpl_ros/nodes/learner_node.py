@@ -1,4 +1,5 @@
-"""learner_node: trains MP3 / MP3-BB (TRPL or PPO surrogate) and publishes every new policy.
+"""learner_node: trains MP3 / MP3-BB (TRPL or PPO surrogate) or Vlearn in MP weight space
+(``algorithm.name: mp3_vlearn``) and publishes every new policy.
 
 Two sources of episodes (parameter ``rollouts``):
 
@@ -11,6 +12,11 @@ Two sources of episodes (parameter ``rollouts``):
   counted as stale. When ``episodes_per_iteration`` current-version episodes are in, they are
   sorted by (source, sequence), laid out as the in-process rollout lays them out
   (``episode_batch.assemble``) and the same update runs (``mp3_batch`` + ``policy_update``).
+- ``topic`` with an ``mp3_vlearn`` config (off-policy over ROS): records of *any* policy version
+  are accepted (counted as ``off_policy`` when not the current one): their segments, with the
+  behaviour log-densities the planner recorded, go into the replay buffer, and each
+  ``episodes_per_iteration`` new episodes trigger one epoch of Vlearn updates
+  (``MP3VlearnTrainer.learn_from_segments``). Nothing is stale for this learner.
 
 After every update the node publishes the policy on ``learner/policy`` (the checkpoint's
 safetensors bytes, transient_local, versioned by the iteration; ``planner_node`` hot-reloads it
@@ -36,6 +42,7 @@ from trpl_ros.learning.checkpoint import CheckpointError
 from trpl_ros.learning.config import ConfigError, apply_overrides, to_dict
 from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config, read_experiment_yaml
 from trpl_ros.learning.mp3_trainer import MP3Trainer
+from trpl_ros.learning.mp3_vlearn import MP3VlearnTrainer, is_mp3_vlearn_data, load_mp3_vlearn_config
 from trpl_ros.nodes import common, convert
 from trpl_ros.nodes.episode_batch import Episode, EpisodeLedger, assemble, check_layout
 from trpl_ros.nodes.episode_record import RecordError, decode_episode
@@ -43,7 +50,7 @@ from trpl_ros.sim.tasks import make_task
 from rclpy.node import Node
 
 DEFAULTS = {
-    "config": "config/experiments/mp3bb_reach.yaml",  # MP3 experiment YAML (algorithm.name: mp3)
+    "config": "config/experiments/mp3bb_reach.yaml",  # experiment YAML (algorithm.name: mp3 | mp3_vlearn)
     "overrides": [],          # ["key=value", ...] as train --set (e.g. "trainer.samples_per_iteration=8")
     "rollouts": "local",      # local (in-process rollouts, fast) | topic (episodes from learner/episodes)
     "resume": "",             # checkpoint to continue from; "auto" = <out_dir>/checkpoints/latest if it exists
@@ -65,7 +72,7 @@ class TopicEpisodes:
         raise RuntimeError("rollouts: topic: episodes arrive on learner/episodes, the learner does not simulate")
 
 
-def build(params: dict) -> tuple[MP3Trainer, str]:
+def build(params: dict) -> tuple[MP3Trainer | MP3VlearnTrainer, str]:
     """The trainer the parameters describe (new or resumed) and where it came from (log text)."""
     if params["rollouts"] not in ("local", "topic"):
         raise ValueError(f"rollouts: expected 'local' or 'topic', got {params['rollouts']!r}")
@@ -77,9 +84,14 @@ def build(params: dict) -> tuple[MP3Trainer, str]:
     if int(params["iterations"]) > 0:
         overrides.append(f"trainer.iterations={int(params['iterations'])}")
     try:
-        if not is_mp3_data(read_experiment_yaml(params["config"])):
-            raise ValueError(f"config: {params['config']} is not an MP3 experiment (algorithm.name: mp3)")
-        cfg = load_mp3_config(params["config"], overrides)
+        data = read_experiment_yaml(params["config"])
+        if is_mp3_data(data):
+            cfg, trainer_cls = load_mp3_config(params["config"], overrides), MP3Trainer
+        elif is_mp3_vlearn_data(data):
+            cfg, trainer_cls = load_mp3_vlearn_config(params["config"], overrides), MP3VlearnTrainer
+        else:
+            raise ValueError(f"config: {params['config']} is neither an MP3 nor an MP3 Vlearn experiment "
+                             f"(algorithm.name: mp3 | mp3_vlearn)")
         resume = params["resume"]
         if resume == "auto":
             latest = Path(cfg.trainer.out_dir) / "checkpoints" / "latest.safetensors"
@@ -92,8 +104,8 @@ def build(params: dict) -> tuple[MP3Trainer, str]:
                 return mp3_wiring.resume_trainer(resume, edit), f"resumed from {resume}"
             return mp3_wiring.build_trainer(cfg), f"new run from {params['config']}"
         if resume:
-            return MP3Trainer.from_checkpoint(resume, TopicEpisodes, config_edit=edit), f"resumed from {resume}"
-        return MP3Trainer(cfg, TopicEpisodes), f"new run from {params['config']}"
+            return trainer_cls.from_checkpoint(resume, TopicEpisodes, config_edit=edit), f"resumed from {resume}"
+        return trainer_cls(cfg, TopicEpisodes), f"new run from {params['config']}"
     except (ConfigError, CheckpointError) as err:
         raise ValueError(str(err)) from None
 
@@ -108,6 +120,7 @@ class LearnerNode(Node):
         self.trainer, origin = build(self.p)
         t = self.trainer
         self.topic_mode = self.p["rollouts"] == "topic"
+        self.off_policy = bool(getattr(t, "off_policy", False))
         self.warn = convert.ThrottledLog(self.get_logger().warning)
         self.info = convert.ThrottledLog(self.get_logger().info)
         self.ledger = EpisodeLedger()
@@ -127,7 +140,7 @@ class LearnerNode(Node):
         self._publish_policy()
         self.get_logger().info(
             f"{origin}: task {t.cfg.task.name}, {'MP3-BB' if t.cfg.black_box else 'MP3'} "
-            f"({t.cfg.algorithm.surrogate}), iteration {t.iteration}/{t.cfg.trainer.iterations}, "
+            f"({'vlearn, off-policy' if self.off_policy else t.cfg.algorithm.surrogate}), iteration {t.iteration}/{t.cfg.trainer.iterations}, "
             f"{t.episodes_per_iteration} episodes ({t.segments} segments each) per iteration, "
             f"rollouts {self.p['rollouts']}, out_dir {t.out_dir}")
         if self.topic_mode:
@@ -213,11 +226,12 @@ class LearnerNode(Node):
         if self.finished:
             return  # training is over; on_done: stay only serves the last policy
         problem = check_layout(tensors, t.policy.obs_dim, t.policy.act_dim, self.starts)
-        verdict, why = self.ledger.admit(meta, t.iteration, problem)
+        verdict, why = self.ledger.admit(meta, t.iteration, problem, off_policy=self.off_policy)
         if verdict in ("rejected", "duplicate", "ahead") or (why and verdict == "accepted"):
             self.warn(f"learner/episodes: {why}; record {verdict}")
         elif verdict in ("stale", "evaluation"):
-            self.info(verdict, f"learner/episodes: {why}; record dropped (on-policy)")
+            self.info(verdict, f"learner/episodes: {why}; record dropped "
+                               f"({'not a behaviour sample' if verdict == 'evaluation' else 'on-policy'})")
         if verdict != "accepted":
             return
         self.pending.append(Episode(str(meta["source"]), int(meta["sequence"]), tensors, meta))
@@ -232,17 +246,21 @@ class LearnerNode(Node):
         t0 = time.perf_counter()
         sampler = t.sampler()
         slots = assemble(episodes, sampler)
-        # As in local collection: both normalizers see the iteration's policy inputs first.
-        for rec in sampler.records:
-            t.policy.obs_normalizer.update(rec["obs"])
-            if t.value is not None:
-                t.value.obs_normalizer.update(rec["obs"])
-        batch = mp3_batch(sampler, slots, n, t.value, a.gamma, a.gae_lambda)
-        metrics = policy_update(t.policy, t.value, t.optimizers, batch, a, t.generator)
-        t.iteration += 1
+        if self.off_policy:  # into the replay buffer, then one epoch of Vlearn updates
+            metrics = t.learn_from_segments(sampler.records, slots)
+        else:
+            # As in local collection: both normalizers see the iteration's policy inputs first.
+            for rec in sampler.records:
+                t.policy.obs_normalizer.update(rec["obs"])
+                if t.value is not None:
+                    t.value.obs_normalizer.update(rec["obs"])
+            batch = mp3_batch(sampler, slots, n, t.value, a.gamma, a.gae_lambda)
+            metrics = policy_update(t.policy, t.value, t.optimizers, batch, a, t.generator)
+            metrics["charts/samples"] = float(len(batch))
+            t.iteration += 1
         t.env_steps += sum(int(e.meta["steps"]) for e in episodes)
         returns = [float(e.meta["episode_return"]) for e in episodes]
-        metrics.update({"charts/episodes": float(n), "charts/samples": float(len(batch)),
+        metrics.update({"charts/episodes": float(n),
                         "charts/episodic_return": sum(returns) / n,
                         "charts/success_rate": sum(bool(e.meta["success"]) for e in episodes) / n,
                         "time/update_s": time.perf_counter() - t0,
@@ -264,7 +282,7 @@ def _finite(obj):
     return obj
 
 
-def _summary(t: MP3Trainer, m: dict, counts: dict | None) -> str:
+def _summary(t, m: dict, counts: dict | None) -> str:
     """The one log line of an iteration (the progress bar of a process without a terminal)."""
     parts = [f"iteration {t.iteration}/{t.cfg.trainer.iterations}", f"env steps {t.env_steps}"]
     if "charts/episodic_return" in m:
@@ -273,6 +291,8 @@ def _summary(t: MP3Trainer, m: dict, counts: dict | None) -> str:
         parts.append(f"success {m['charts/success_rate']:.0%}")
     if "eval/return_mean" in m:
         parts.append(f"eval return {m['eval/return_mean']:.4g} success {m.get('eval/success_rate', math.nan):.0%}")
+    if "buffer/size" in m:
+        parts.append(f"replay buffer {int(m['buffer/size'])}")
     for key in ("time/collect_s", "time/update_s"):
         if key in m:
             parts.append(f"{key.split('/')[1][:-2]} {m[key]:.2f} s")

@@ -1,0 +1,349 @@
+"""Vlearn in movement-primitive weight space: off-policy MP3 / MP3-BB (thesis ch. 5 on ch. 4).
+
+The thesis motivates Vlearn by exactly this case: the action is a high-dimensional MP weight
+vector, so a Q-function over (s, w) is hard to learn, while V(s) only sees the state. Each
+replanning segment is one transition of Algorithm 1:
+
+    s  = the policy input at the segment start (context for MP3-BB, full state + t/T for MP3)
+    a  = the sampled weights w (no squashing: weights are unbounded)
+    r  = the segment return R_t^k = sum_{i<k} gamma_step^i r_{t+i} (what the rollout reports)
+    s' = the policy input at the next segment start; done at the episode's last segment
+    log pi_b(a|s) = the log-density of w under the policy version that planned the segment.
+
+``algorithm.gamma`` discounts per *decision* (segment), not per control step; the thesis' MP3
+box-pushing setting is 1.0 either way. MP3-BB transitions are all terminal: the critics learn
+V(context) (the bandit of thesis sec. 5.2.2, estimated self-normalized), the advantage is
+R - min_i V_i(context).
+
+``MP3VlearnTrainer`` keeps ``MP3Trainer``'s interface (``sampler``, ``evaluate``,
+``train_iteration``, ``policy_payload``, ``save`` / ``from_checkpoint``, callbacks), so the
+``train`` CLI, the evaluate CLI (its checkpoints carry the ``skill`` description and
+``policy/*``) and ``learner_node`` drive it like the on-policy trainer. One iteration (epoch):
+``episodes_per_iteration`` episodes go into the replay buffer, ``updates_per_epoch`` Vlearn
+updates run on uniform minibatches, then pi_old <- pi. In the learner node the episodes come
+from ``/learner/episodes`` of any policy version (``learn_from_segments``): off-policy data is
+kept, not dropped.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+import numpy as np
+import torch
+
+from trpl_ros.learning.algorithms.mp3 import SegmentSampler
+from trpl_ros.learning.algorithms.vlearn import ReplayBatch, ReplayBuffer, VlearnConfig, make_agent
+from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
+                                          load_optimizers, module_tensors, optimizers_tensors, save_checkpoint)
+from trpl_ros.learning.config import ConfigError, PolicyConfig, TrainerConfig, apply_overrides, from_dict, to_dict
+from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
+from trpl_ros.learning.mp3_config import MP3TaskConfig, MPConfig, read_experiment_yaml
+from trpl_ros.learning.mp3_metrics import episode_metrics
+from trpl_ros.learning.mp3_skill import WeightSpaceMP, skill_bytes, skill_meta
+from trpl_ros.learning.mp3_trainer import evaluate_mean_weights, segments_per_episode
+from trpl_ros.learning.trainer import CheckpointCallback, build_policy, derived_seeds, record_if_best, run_training
+
+METHOD = "mp3_vlearn"
+"""Value of ``algorithm.name`` that marks a weight-space Vlearn experiment."""
+_COLLECT = 0
+
+
+@dataclass
+class MP3VlearnAlgorithmConfig(VlearnConfig):
+    name: str = METHOD
+    """Must be ``mp3_vlearn``: Vlearn on MP segments (``vlearn`` is the step-based trainer)."""
+    updates_per_epoch: int = 100
+    """Vlearn updates after each iteration's episodes (table C.1's 1000 is per env step there)."""
+    squash: bool = False
+    """Must stay false: MP weights are unbounded."""
+    layer_norm: bool = True
+    """LayerNorm after the first linear layer of policy and critics (the planner rebuilds it)."""
+
+
+@dataclass
+class MP3VlearnValueConfig:
+    hidden: list = field(default_factory=lambda: [256, 256])
+    """Hidden layer widths of each twin critic (table C.1: [256, 256])."""
+    activation: str = "relu"
+    """Hidden activation of the critics."""
+
+
+@dataclass
+class MP3VlearnExperimentConfig:
+    name: str = "mp3_vlearn"
+    """Experiment name (logged)."""
+    seed: int = 0
+    """Seed of network init, weight sampling, replay sampling and episode contexts."""
+    task: MP3TaskConfig = field(default_factory=MP3TaskConfig)
+    mp: MPConfig = field(default_factory=MPConfig)
+    policy: PolicyConfig = field(default_factory=lambda: PolicyConfig(hidden=[256, 256], activation="relu"))
+    value: MP3VlearnValueConfig = field(default_factory=MP3VlearnValueConfig)
+    algorithm: MP3VlearnAlgorithmConfig = field(default_factory=MP3VlearnAlgorithmConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+    def __post_init__(self):
+        if self.algorithm.name != METHOD:
+            raise ConfigError(f"algorithm.name: expected {METHOD!r} for weight-space Vlearn, "
+                              f"got {self.algorithm.name!r}")
+        if self.algorithm.squash:
+            raise ConfigError("algorithm.squash: MP weights are unbounded; set it to false")
+        k = self.task.replan_every
+        if k is not None and k < 1:
+            raise ConfigError(f"task.replan_every: expected an integer >= 1 or null (MP3-BB), got {k}")
+
+    @property
+    def black_box(self) -> bool:
+        """True for MP3-BB (one decision per episode)."""
+        return self.task.replan_every is None
+
+
+def is_mp3_vlearn_data(data: dict) -> bool:
+    """Whether a parsed experiment mapping says ``algorithm: {name: mp3_vlearn}``."""
+    algorithm = data.get("algorithm") if isinstance(data, dict) else None
+    return isinstance(algorithm, dict) and algorithm.get("name") == METHOD
+
+
+def load_mp3_vlearn_config(path: str | Path | None = None,
+                           overrides: list[str] | None = None) -> MP3VlearnExperimentConfig:
+    """An ``MP3VlearnExperimentConfig`` from YAML ``path`` (or the defaults) plus overrides."""
+    data = {} if path is None else read_experiment_yaml(path)
+    apply_overrides(data, overrides or [])
+    data.setdefault("algorithm", {}).setdefault("name", METHOD)
+    return from_dict(MP3VlearnExperimentConfig, data)
+
+
+def segment_transitions(records: list[dict], slots) -> ReplayBatch:
+    """The replay transitions of one batch of MP episodes, one per planned segment.
+
+    Parameters
+    ----------
+    records : list of dict
+        Per segment slot s: ``obs`` [A_s, obs_dim] (policy inputs), ``actions`` [A_s, P],
+        ``log_probs`` [A_s] (``SegmentSampler.records`` or ``episode_batch.assemble``'s).
+    slots : sequence of SegmentBatch-like
+        Per slot s: ``episodes`` [A_s] (episode index of each row), ``returns`` [A_s] (segment
+        returns), ``done`` [A_s] (the episode's last segment).
+
+    Returns
+    -------
+    ReplayBatch with sum_s A_s rows; ``next_obs`` is the same episode's row in slot s + 1, or
+    the segment's own observation where ``done`` (never bootstrapped).
+    """
+    if len(records) != len(slots) or not slots:
+        raise ValueError(f"records, slots: expected one record per slot (>= 1), got {len(records)} and {len(slots)}")
+    parts = []
+    for s, (rec, slot) in enumerate(zip(records, slots)):
+        episodes, done = np.asarray(slot.episodes, dtype=int), np.asarray(slot.done, dtype=bool)
+        if rec["obs"].shape[0] != episodes.size:
+            raise ValueError(f"records[{s}].obs: expected {episodes.size} rows (one per episode of slot {s}), "
+                             f"got {rec['obs'].shape[0]}")
+        next_obs = rec["obs"].clone()
+        if not done.all():
+            if s + 1 == len(slots):
+                raise ValueError(f"slots[{s}]: episodes {episodes[~done].tolist()} continue after the last slot")
+            row_of = {int(e): i for i, e in enumerate(np.asarray(slots[s + 1].episodes, dtype=int))}
+            missing = [int(e) for e in episodes[~done] if int(e) not in row_of]
+            if missing:
+                raise ValueError(f"slots[{s + 1}]: episodes {missing} are not done at slot {s} but have no segment here")
+            rows = torch.as_tensor([row_of[int(e)] for e in episodes[~done]])
+            next_obs[torch.as_tensor(~done)] = records[s + 1]["obs"][rows]
+        parts.append(ReplayBatch(obs=rec["obs"], actions=rec["actions"],
+                                 rewards=torch.as_tensor(np.asarray(slot.returns), dtype=torch.float32),
+                                 next_obs=next_obs, dones=torch.as_tensor(done), log_probs=rec["log_probs"]))
+    return ReplayBatch(**{f: torch.cat([getattr(p, f) for p in parts]) for f in ReplayBuffer._FIELDS})
+
+
+class MP3VlearnTrainer:
+    """Owns the MP, the Vlearn agent, the replay buffer, the RNG and the episode source of one run.
+
+    Parameters
+    ----------
+    cfg : MP3VlearnExperimentConfig
+    make_rollouts : callable
+        ``make_rollouts(cfg) -> episode source`` with ``task`` and ``run`` (``mp3_trainer``'s
+        module docstring); the learner node's topic mode passes one that only has ``task``.
+    callbacks, default_callbacks, recorder
+        As ``MP3Trainer``.
+    """
+
+    off_policy = True
+    """The learner node keeps episodes of older policy versions for this trainer."""
+
+    def __init__(self, cfg: MP3VlearnExperimentConfig, make_rollouts: Callable[[Any], Any],
+                 callbacks: Sequence[Any] = (), default_callbacks: bool = True,
+                 recorder: Optional[Callable] = None):
+        self.cfg = cfg
+        t, a = cfg.trainer, cfg.algorithm
+        torch.set_num_threads(t.torch_threads)
+        torch.manual_seed(cfg.seed)
+        self.rollouts = make_rollouts(cfg)
+        task = self.rollouts.task
+        self.horizon, self.control_dt_s = int(task.horizon), float(task.control_dt_s)
+        k = cfg.task.replan_every
+        if k is not None and k > self.horizon:
+            raise ConfigError(f"task.replan_every: expected <= the horizon {self.horizon} (or null), got {k}")
+        self.segments = segments_per_episode(self.horizon, k)
+        if t.samples_per_iteration % self.segments:
+            raise ConfigError(f"trainer.samples_per_iteration: expected a multiple of the {self.segments} "
+                              f"segments per episode, got {t.samples_per_iteration}")
+        self.episodes_per_iteration = t.samples_per_iteration // self.segments
+        self.use_context = cfg.task.observation == "context" or (cfg.task.observation == "auto" and k is None)
+        self.append_phase = bool(cfg.task.append_phase and k is not None)
+        obs_dim = (task.context_obs_dim if self.use_context else task.obs_dim) + int(self.append_phase)
+        self.mp = WeightSpaceMP(cfg.mp, task.duration_s, self.control_dt_s)
+        self.agent = make_agent(build_policy(cfg, obs_dim, self.mp.num_params), obs_dim, cfg.value.hidden,
+                                cfg.value.activation, a, cfg.policy.normalize_obs, cfg.policy.obs_clip)
+        self.buffer = ReplayBuffer(a.buffer_size, obs_dim, self.mp.num_params)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.recorder = recorder
+        self.iteration, self.env_steps = 0, 0
+        self.best: Optional[list[float]] = None
+        self.out_dir = Path(t.out_dir)
+        self.callbacks: list[Any] = []
+        if default_callbacks:
+            self.callbacks.append(CsvLogger(self.out_dir / "progress.csv"))
+            if t.tensorboard:
+                self.callbacks.append(TensorBoardLogger(self.out_dir / "tb"))
+            self.callbacks += [CheckpointCallback(), ProgressBar(t.progress_bar)]
+        self.callbacks += list(callbacks)
+
+    @property
+    def policy(self):
+        """pi_phi, the policy the planners run (a ``GaussianPolicy`` with its LayerNorm)."""
+        return self.agent.policy
+
+    # ---------------------------------------------------------------- sampling
+    def sampler(self, deterministic: bool = False) -> SegmentSampler:
+        """A fresh ``SegmentSampler`` of pi_phi (mean weights if ``deterministic``). The normalizers
+        are merged after collection (``learn_from_segments``), for policy and critics alike."""
+        return SegmentSampler(self.policy, self.horizon, self.cfg.task.replan_every, self.append_phase,
+                              None if deterministic else self.generator, deterministic, update_normalizer=False)
+
+    # ---------------------------------------------------------------- learning
+    def learn_from_segments(self, records: list[dict], slots) -> dict[str, float]:
+        """Add one batch of episodes' segments to the buffer, then run one epoch of updates.
+
+        ``records`` / ``slots`` as ``segment_transitions`` takes them; returns the epoch's mean
+        ``losses/*``, ``vlearn/*`` and ``projection/*`` diagnostics plus ``buffer/size``.
+        Advances ``iteration`` (the policy version).
+        """
+        a = self.cfg.algorithm
+        batch = segment_transitions(records, slots)
+        self.agent.update_normalizers(batch.obs)
+        self.buffer.add(batch)
+        sums: dict[str, float] = defaultdict(float)
+        counts: dict[str, int] = defaultdict(int)
+        if len(self.buffer) >= max(a.learning_starts, 1):
+            for _ in range(a.updates_per_epoch):
+                for key, value in self.agent.update(self.buffer.sample(a.batch_size, self.generator)).items():
+                    sums[key] += value
+                    counts[key] += 1
+        self.agent.end_epoch()
+        self.iteration += 1
+        metrics = {key: sums[key] / counts[key] for key in sums}
+        metrics.update({"buffer/size": float(len(self.buffer)), "charts/samples": float(len(batch))})
+        return metrics
+
+    def train_iteration(self) -> dict[str, float]:
+        """One iteration with the trainer's own rollouts: collect, learn, evaluate when due."""
+        t0 = time.perf_counter()
+        sampler = self.sampler()
+        seed = derived_seeds(self.cfg.seed, _COLLECT, self.iteration, n=1)[0]
+        rollout = self.rollouts.run(sampler, self.mp, self.episodes_per_iteration, seed)
+        self.env_steps += int(np.sum(rollout.lengths))
+        stats = {"charts/episodes": float(self.episodes_per_iteration),
+                 **{k.replace("return_mean", "episodic_return"): v
+                    for k, v in episode_metrics(rollout, "charts").items()}}
+        t1 = time.perf_counter()
+        metrics = {**stats, **self.learn_from_segments(sampler.records, rollout.segments)}
+        t2 = time.perf_counter()
+        t = self.cfg.trainer
+        if (t.eval_every and self.iteration % t.eval_every == 0) or self.iteration == t.iterations:
+            metrics.update(self.evaluate())
+        metrics["time/collect_s"] = t1 - t0
+        metrics["time/update_s"] = t2 - t1
+        return metrics
+
+    def evaluate(self, episodes: Optional[int] = None) -> dict[str, float]:
+        """Mean-weight episodes on fixed contexts, exactly as ``MP3Trainer.evaluate``."""
+        return evaluate_mean_weights(self.rollouts, self.policy, self.mp, episodes or self.cfg.trainer.eval_episodes,
+                                     self.cfg.seed, horizon=self.horizon, replan_every=self.cfg.task.replan_every,
+                                     append_phase=self.append_phase, control_dt_s=self.control_dt_s,
+                                     recorder=self.recorder)
+
+    def train(self) -> dict[str, float]:
+        """Run until ``trainer.iterations``; returns the last iteration's metrics."""
+        return run_training(self)
+
+    is_best = record_if_best
+
+    # ---------------------------------------------------------------- skill and checkpoints
+    def skill_meta(self) -> dict:
+        """The self-description the planner node rebuilds the skill from (``mp3_skill``)."""
+        c = self.cfg
+        meta = skill_meta(c.task.name, c.task.overrides, self.horizon, self.control_dt_s, c.task.replan_every,
+                          c.task.condition_on_desired, self.use_context, self.append_phase, c.mp, self.policy,
+                          c.policy)
+        meta["policy"]["layer_norm"] = bool(c.algorithm.layer_norm)
+        return meta
+
+    def policy_payload(self) -> bytes:
+        """The ``/learner/policy`` bytes of pi_phi (``mp3_skill.load_skill`` reads them)."""
+        return skill_bytes(self.policy, {"config": to_dict(self.cfg), "iteration": self.iteration,
+                                         "skill": self.skill_meta()})
+
+    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        # policy/* duplicates agent/policy.* so that load_skill reads these checkpoints as it
+        # reads MP3 ones (planner_node skill files, evaluate --checkpoint).
+        policy = {k: v.clone() for k, v in module_tensors("policy", self.policy).items()}  # no shared storage
+        tensors = {**policy, **module_tensors("agent", self.agent),
+                   **self.buffer.state_tensors("buffer"),
+                   "rng/generator": self.generator.get_state(), "rng/torch": torch.get_rng_state()}
+        opt_tensors, groups = optimizers_tensors({name: getattr(self.agent, f"{name}_optimizer")
+                                                  for name in ("policy", "critic")})
+        tensors.update(opt_tensors)
+        meta = {"config": to_dict(self.cfg), "algorithm": METHOD, "iteration": self.iteration,
+                "env_steps": self.env_steps, "best": self.best, "optimizer_param_groups": groups,
+                "skill": self.skill_meta()}
+        return tensors, meta
+
+    def save(self, path: str | Path) -> Path:
+        """Write the full training state (replay buffer included) and the skill to ``path`` (atomic)."""
+        return save_checkpoint(path, *self.state_tensors())
+
+    def load_state(self, path: str | Path) -> None:
+        """Restore the full training state from checkpoint ``path`` (written by ``save``)."""
+        path = Path(path)
+        tensors, meta = load_checkpoint(path)
+        if meta.get("algorithm") != METHOD:
+            raise CheckpointError(f"checkpoint {path}: not an {METHOD} training checkpoint")
+        load_module("agent", self.agent, tensors, path)
+        load_optimizers(path, {name: getattr(self.agent, f"{name}_optimizer") for name in ("policy", "critic")},
+                        tensors, meta)
+        try:
+            self.buffer.load_state_tensors(tensors, "buffer")
+        except (KeyError, ValueError) as err:
+            raise CheckpointError(f"checkpoint {path}: replay buffer does not fit ({err})") from None
+        self.generator.set_state(tensors["rng/generator"])
+        torch.set_rng_state(tensors["rng/torch"])
+        self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])
+        self.best = meta.get("best")
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, make_rollouts: Callable, config_edit: Optional[Callable] = None,
+                        **kwargs) -> "MP3VlearnTrainer":
+        """A trainer resumed from ``path`` with the checkpoint's config (optionally edited)."""
+        data = checkpoint_config(path, config_edit)
+        trainer = cls(from_dict(MP3VlearnExperimentConfig, data), make_rollouts, **kwargs)
+        trainer.load_state(path)
+        return trainer
+
+    def close(self) -> None:
+        close = getattr(self.rollouts, "close", None)
+        if close is not None:
+            close()
