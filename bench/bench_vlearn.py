@@ -14,6 +14,14 @@ baseline: the initial policy's evaluation return R0 (seed-averaged; the initial 
 
     PYTHONPATH=. python bench/bench_vlearn.py                                  # Panda reach
     PYTHONPATH=. python bench/bench_vlearn.py --env Ant-v5 --budget 1000000    # thesis scale (hours)
+    PYTHONPATH=. python bench/bench_vlearn.py --space weights --budget 600000  # MP weight space
+
+``--space weights``: the thesis' motivation for Vlearn, a state-value critic where the action is
+a movement primitive's weight vector. Panda reach (temporally sparse reward), MP3-BB with one
+ProDMP goal per episode: weight-space Vlearn (``mp3bb_vlearn_reach``) vs on-policy MP3-BB with
+the TRPL surrogate (``mp3bb_reach``) and with PPO (same config, ``surrogate=ppo``). The
+threshold is a success rate (``--success-threshold``, deterministic evaluation on 20 fixed
+goals every 10 iterations); the ratio is the baseline's median steps to it / Vlearn's.
 
 The on-policy baselines use the thesis' Gymnasium settings (table C.1: 2048 samples per
 iteration, ``ppo_mujoco`` / ``trpl_kl_mujoco``), Vlearn ``vlearn_reach`` (table C.1 values).
@@ -82,6 +90,58 @@ def _run(kind: str, name: str, env_id: str, seed: int, budget: int, eval_episode
     return initial, curve.points, wall, steps
 
 
+def _run_weights(name: str, seed: int, budget: int, overrides: list[str]):
+    """One MP3-BB reach run; (initial eval success, [(env steps, eval success)], wall s, steps)."""
+    from trpl_ros.cli.mp3_wiring import build_trainer
+    from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config, read_experiment_yaml
+    from trpl_ros.learning.mp3_vlearn import load_mp3_vlearn_config
+
+    with tempfile.TemporaryDirectory() as out:
+        path = CONFIG_DIR / f"{name}.yaml"
+        load = load_mp3_config if is_mp3_data(read_experiment_yaml(path)) else load_mp3_vlearn_config
+        cfg = load(path, [f"seed={seed}", f"trainer.out_dir={out}", "trainer.eval_every=10", "trainer.eval_episodes=20",
+                          "trainer.progress_bar=false", "trainer.tensorboard=false", "trainer.checkpoint_every=0",
+                          *overrides])
+        trainer = build_trainer(cfg, default_callbacks=False)
+        initial = trainer.evaluate()["eval/success_rate"]
+        points, start = [], time.perf_counter()
+        while trainer.env_steps < budget:
+            metrics = trainer.train_iteration()
+            if "eval/success_rate" in metrics:
+                points.append((trainer.env_steps, metrics["eval/success_rate"]))
+        wall, steps = time.perf_counter() - start, trainer.env_steps
+        if not points or points[-1][0] != steps:
+            points.append((steps, trainer.evaluate()["eval/success_rate"]))
+        trainer.close()
+    return initial, points, wall, steps
+
+
+def weights_main(args) -> None:
+    methods = {"mp3bb_vlearn": ("mp3bb_vlearn_reach", args.vlearn_set),
+               "mp3bb_trpl": ("mp3bb_reach", []), "mp3bb_ppo": ("mp3bb_reach", ["algorithm.surrogate=ppo"])}
+    runs = {m: [_run_weights(name, seed, args.budget, extra) for seed in range(args.seeds)]
+            for m, (name, extra) in methods.items()}
+    medians = {}
+    for m, seeds in runs.items():
+        finals = np.array([points[-1][1] for _, points, _, _ in seeds])
+        to_threshold = [_steps_to(points, args.success_threshold) for _, points, _, _ in seeds]
+        medians[m] = float(np.median([math.inf if s is None else s for s in to_threshold]))
+        iqm, lo, hi = stratified_bootstrap_ci({"reach_sparse": finals})
+        print(json.dumps({"figure": f"weights_{m}_final_eval", "task": "reach_sparse (MP3-BB)", "seeds": args.seeds,
+                          "env_steps": int(seeds[0][3]), "initial_success": float(np.mean([s[0] for s in seeds])),
+                          "success_iqm": iqm, "success_ci95": [lo, hi], "success_per_seed": finals.tolist(),
+                          "threshold_success": args.success_threshold, "steps_to_threshold": to_threshold,
+                          "wall_s_per_1000_steps": float(np.mean([1000 * s[2] / s[3] for s in seeds])),
+                          "curve_seed0": seeds[0][1]}), flush=True)
+    for m in ("mp3bb_trpl", "mp3bb_ppo"):
+        finite = lambda x: x if math.isfinite(x) else None  # noqa: E731
+        ratio = medians[m] / medians["mp3bb_vlearn"] if math.isfinite(medians["mp3bb_vlearn"]) else math.nan
+        print(json.dumps({"figure": "weights_steps_to_threshold_ratio", "baseline": m, "vlearn": "mp3bb_vlearn",
+                          "baseline_median_steps": finite(medians[m]),
+                          "vlearn_median_steps": finite(medians["mp3bb_vlearn"]),
+                          "ratio": None if math.isnan(ratio) else ("inf" if math.isinf(ratio) else ratio)}), flush=True)
+
+
 def _steps_to(points: list[tuple[int, float]], threshold: float) -> int | None:
     return next((s for s, r in points if r >= threshold), None)
 
@@ -97,7 +157,13 @@ def main() -> None:
     ap.add_argument("--vlearn", default="vlearn_reach")
     ap.add_argument("--baselines", nargs="+", default=["trpl_kl_mujoco", "ppo_mujoco"])
     ap.add_argument("--vlearn-set", action="append", default=[], help="override for the Vlearn config")
+    ap.add_argument("--space", choices=["steps", "weights"], default="steps",
+                    help="steps: step-based agents on --env; weights: MP3-BB reach in MP weight space")
+    ap.add_argument("--success-threshold", type=float, default=0.5, help="--space weights: success rate to reach")
     args = ap.parse_args()
+    if args.space == "weights":
+        torch.set_num_threads(1)
+        return weights_main(args)
     ensure_registered(args.env)
     torch.set_num_threads(1)
     runs = {}
