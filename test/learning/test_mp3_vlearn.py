@@ -67,6 +67,24 @@ def test_segment_transitions_reject_an_episode_that_vanishes(tmp_path):
         segment_transitions([rec(2)], [])
 
 
+def test_segment_transitions_skip_an_episode_that_ended_early():
+    # Episodes 0, 1, 2 plan at slot 0; episode 1 ends there (e.g. success), so slot 1 has rows
+    # for episodes 0 and 2 only: episode 2's next observation is slot 1's row 1, not row 2.
+    class Slot:
+        def __init__(self, episodes, done, returns):
+            self.episodes, self.done, self.returns = np.array(episodes), np.array(done), np.array(returns)
+
+    obs0, obs1 = torch.tensor([[0.0], [1.0], [2.0]]), torch.tensor([[10.0], [12.0]])
+    records = [{"obs": obs0, "actions": torch.zeros(3, 2), "log_probs": torch.tensor([-1.0, -2.0, -3.0])},
+               {"obs": obs1, "actions": torch.ones(2, 2), "log_probs": torch.tensor([-4.0, -5.0])}]
+    batch = segment_transitions(records, [Slot([0, 1, 2], [False, True, False], [1.0, 2.0, 3.0]),
+                                          Slot([0, 2], [True, True], [4.0, 5.0])])
+    assert batch.next_obs[:, 0].tolist() == [10.0, 1.0, 12.0, 10.0, 12.0]
+    assert batch.dones.tolist() == [False, True, False, True, True]
+    assert batch.rewards.tolist() == [1.0, 2.0, 3.0, 4.0, 5.0]
+    assert batch.log_probs.tolist() == [-1.0, -2.0, -3.0, -4.0, -5.0]
+
+
 def test_config_rejects_squashing_unbounded_weights():
     with pytest.raises(ConfigError, match="algorithm.squash"):
         load_mp3_vlearn_config(REACH, ["algorithm.squash=true"])
@@ -95,15 +113,25 @@ def test_runs_are_deterministic_and_resume_exactly(tmp_path):
         a.train_iteration()
     first = trainer(REACH, tmp_path / "b", *extra, "trainer.iterations=2", callbacks=True)
     first.train()
+    logged = first.evaluate(episodes=4)
     first.close()
     path = tmp_path / "b/checkpoints/latest.safetensors"
+    # `evaluate --checkpoint` reads the run as an MP3 skill and reproduces its own evaluation.
+    from trpl_ros.cli.evaluate import evaluate_checkpoint
+    report = evaluate_checkpoint(path, episodes=4)
+    assert report["kind"] == "mp3" and report["iteration"] == 2
+    assert report["eval/return_mean"] == logged["eval/return_mean"]
     resumed = MP3VlearnTrainer.from_checkpoint(path, make_rollouts, default_callbacks=False)
     assert resumed.iteration == 2 and len(resumed.buffer) == 32
     resumed.train_iteration()
     ta, tb = a.state_tensors()[0], resumed.state_tensors()[0]
     assert ta.keys() == tb.keys()
-    for key in ta:
+    for key in ta.keys() - {"rng/torch"}:  # the global torch RNG is shared by both in this process
         assert torch.equal(ta[key], tb[key]), key
+    small = trainer(REACH, tmp_path / "c", *extra, "trainer.save_buffer=false")
+    small.train_iteration()
+    assert "buffer/obs" not in small.state_tensors()[0] and "buffer/obs" in ta
+    small.close()
     # The checkpoint is also a planner skill, LayerNorm included.
     skill = load_skill(str(path))
     assert isinstance(skill.policy.trunk[1], torch.nn.LayerNorm) and skill.meta["policy"]["layer_norm"]

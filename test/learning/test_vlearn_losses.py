@@ -139,6 +139,12 @@ def test_replay_buffer_ring_order_sampling_and_state():
     assert other.position == buf.position and all(torch.equal(other.storage[k], buf.storage[k]) for k in buf.storage)
     with pytest.raises(ValueError, match="capacity"):
         ReplayBuffer(4, 2, 1).load_state_tensors(buf.state_tensors())
+    # Into a larger buffer: oldest first, so the next add appends instead of overwriting 2, 3.
+    bigger = ReplayBuffer(8, 2, 1)
+    bigger.load_state_tensors(buf.state_tensors())
+    assert bigger.storage["rewards"][:5].tolist() == [2.0, 3.0, 4.0, 5.0, 6.0] and bigger.position == 5
+    bigger.add(_transitions(2, offset=7))
+    assert len(bigger) == 7 and bigger.storage["rewards"][:7].tolist() == [2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]
 
 
 def test_episode_transitions_shift_and_terminal_flag():

@@ -61,7 +61,7 @@ def test_topic_mode_vlearn_learns_from_episodes_of_an_old_policy_version(spawn, 
     assert final["learner/episodes_accepted"] == 3 * EPISODES_PER_UPDATE + final["learner/episodes_pending"]
     # Every consumed segment is in the replay buffer: 3 updates x 2 episodes x 2 segments.
     assert [m["buffer/size"] for m in metrics] == [4.0, 8.0, 12.0]
-    assert all(m["losses/critic"] == m["losses/critic"] for m in metrics)  # finite (non-finite -> null)
+    assert all(isinstance(m["losses/critic"], float) for m in metrics)  # finite (non-finite -> null)
     assert "replay buffer 12" in learner.log()
     assert "policy version 0 loaded from checkpoint" in planner.log()
     # What the learner published and saved is a planner skill of version 3 (with its LayerNorm),

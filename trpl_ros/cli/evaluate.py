@@ -44,7 +44,7 @@ def checkpoint_kind(meta: dict[str, Any]) -> str:
     config = meta.get("config")
     algorithm = config.get("algorithm") if isinstance(config, dict) else None
     name = algorithm.get("name") if isinstance(algorithm, dict) else None
-    if "skill" in meta or name == "mp3":
+    if "skill" in meta or name in ("mp3", "mp3_vlearn"):
         return "mp3"
     if meta.get("algorithm") == "vlearn" or name == "vlearn":
         return "vlearn"

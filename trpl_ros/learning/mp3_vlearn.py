@@ -6,7 +6,7 @@ replanning segment is one transition of Algorithm 1:
 
     s  = the policy input at the segment start (context for MP3-BB, full state + t/T for MP3)
     a  = the sampled weights w (no squashing: weights are unbounded)
-    r  = the segment return R_t^k = sum_{i<k} gamma_step^i r_{t+i} (what the rollout reports)
+    r  = the segment return R_t^k = sum_{i<k} r_{t+i} (what the rollout reports)
     s' = the policy input at the next segment start; done at the episode's last segment
     log pi_b(a|s) = the log-density of w under the policy version that planned the segment.
 
@@ -40,7 +40,8 @@ from trpl_ros.learning.algorithms.mp3 import SegmentSampler
 from trpl_ros.learning.algorithms.vlearn import ReplayBatch, ReplayBuffer, VlearnConfig, make_agent
 from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
                                           load_optimizers, module_tensors, optimizers_tensors, save_checkpoint)
-from trpl_ros.learning.config import ConfigError, PolicyConfig, TrainerConfig, apply_overrides, from_dict, to_dict
+from trpl_ros.learning.config import (ConfigError, PolicyConfig, TrainerConfig, apply_overrides, from_dict,
+                                      to_dict)
 from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
 from trpl_ros.learning.mp3_config import MP3TaskConfig, MPConfig, read_experiment_yaml
 from trpl_ros.learning.mp3_metrics import episode_metrics
@@ -74,6 +75,13 @@ class MP3VlearnValueConfig:
 
 
 @dataclass
+class MP3VlearnTrainerConfig(TrainerConfig):
+    save_buffer: bool = True
+    """Store the replay buffer in checkpoints (exact resume; up to buffer_size rows). False keeps
+    checkpoints small: resuming then starts with an empty buffer."""
+
+
+@dataclass
 class MP3VlearnExperimentConfig:
     name: str = "mp3_vlearn"
     """Experiment name (logged)."""
@@ -84,7 +92,7 @@ class MP3VlearnExperimentConfig:
     policy: PolicyConfig = field(default_factory=lambda: PolicyConfig(hidden=[256, 256], activation="relu"))
     value: MP3VlearnValueConfig = field(default_factory=MP3VlearnValueConfig)
     algorithm: MP3VlearnAlgorithmConfig = field(default_factory=MP3VlearnAlgorithmConfig)
-    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    trainer: MP3VlearnTrainerConfig = field(default_factory=MP3VlearnTrainerConfig)
 
     def __post_init__(self):
         if self.algorithm.name != METHOD:
@@ -302,8 +310,9 @@ class MP3VlearnTrainer:
         # reads MP3 ones (planner_node skill files, evaluate --checkpoint).
         policy = {k: v.clone() for k, v in module_tensors("policy", self.policy).items()}  # no shared storage
         tensors = {**policy, **module_tensors("agent", self.agent),
-                   **self.buffer.state_tensors("buffer"),
                    "rng/generator": self.generator.get_state(), "rng/torch": torch.get_rng_state()}
+        if self.cfg.trainer.save_buffer:
+            tensors.update(self.buffer.state_tensors("buffer"))
         opt_tensors, groups = optimizers_tensors({name: getattr(self.agent, f"{name}_optimizer")
                                                   for name in ("policy", "critic")})
         tensors.update(opt_tensors)
@@ -325,10 +334,11 @@ class MP3VlearnTrainer:
         load_module("agent", self.agent, tensors, path)
         load_optimizers(path, {name: getattr(self.agent, f"{name}_optimizer") for name in ("policy", "critic")},
                         tensors, meta)
-        try:
-            self.buffer.load_state_tensors(tensors, "buffer")
-        except (KeyError, ValueError) as err:
-            raise CheckpointError(f"checkpoint {path}: replay buffer does not fit ({err})") from None
+        if "buffer/obs" in tensors:
+            try:
+                self.buffer.load_state_tensors(tensors, "buffer")
+            except (KeyError, ValueError) as err:
+                raise CheckpointError(f"checkpoint {path}: replay buffer does not fit ({err})") from None
         self.generator.set_state(tensors["rng/generator"])
         torch.set_rng_state(tensors["rng/torch"])
         self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])

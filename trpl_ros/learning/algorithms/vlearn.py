@@ -318,8 +318,16 @@ class ReplayBuffer:
             if data.shape[1:] != self.storage[f].shape[1:] or data.shape[0] != size:
                 raise ValueError(f"{prefix}/{f}: expected shape [{size}, *{tuple(self.storage[f].shape[1:])}], "
                                  f"got {tuple(data.shape)}")
-            self.storage[f][:size] = data
-        self.size, self.position = size, int(tensors[f"{prefix}/position"])
+        position = int(tensors[f"{prefix}/position"])
+        if not 0 <= position <= size:
+            raise ValueError(f"{prefix}/position: expected 0 <= position <= {size}, got {position}")
+        if size == self.capacity:  # the same ring: rows stay where they were (exact resume)
+            order, self.position = torch.arange(size), position % self.capacity
+        else:  # a larger buffer than the saved one: oldest first, so the next add appends
+            order, self.position = torch.roll(torch.arange(size), -position), size
+        for f in self._FIELDS:
+            self.storage[f][:size] = tensors[f"{prefix}/{f}"][order]
+        self.size = size
 
 
 # --------------------------------------------------------------------------- networks
