@@ -8,6 +8,7 @@ cores; a job writes ``<out>/<figure>/<method>_s<seed>.json`` (final evaluation +
     python bench/bench_mp3.py run box_pushing_dense mp3bb --seed 0 --existing RUN_DIR   # import a past run
     python bench/bench_mp3.py summarize box_pushing_dense [--steps 1e7] [--energy-png out.png]
     python bench/bench_mp3.py all reach_sparse --steps 3e5          # every job, then summarize
+    python bench/bench_mp3.py switch-eval RUN/checkpoints/latest.safetensors   # goal-switch transfer
 
 Figures and methods:
 - ``reach_sparse``: mp3bb vs step-based ppo and trpl on reach with the temporally sparse reward
@@ -197,6 +198,31 @@ def energy_png(out: Path, budget: int | None, path: Path, family: str) -> dict:
             "png": str(path), **summary}
 
 
+def switch_eval(path: Path, episodes: int) -> dict:
+    """A box-pushing skill evaluated on its own task and with the goal switch (same contexts):
+    the ratio goal-switch success / own-task success says how much of the skill survives a goal
+    that moves after 20 % of the episode (an MP3-BB skill cannot react; thesis sec. 4.4)."""
+    import dataclasses
+
+    from trpl_ros.cli.mp3_wiring import evaluate_skill, experiment_config
+    from trpl_ros.learning.checkpoint import load_checkpoint
+    from trpl_ros.learning.mp3_skill import skill_from_parts
+
+    tensors, meta = load_checkpoint(path)
+    cfg = experiment_config(meta["config"])
+    skill = skill_from_parts(tensors, meta, str(path))
+    out = {}
+    for task in (cfg.task.name, "box_pushing_goal_switch"):
+        c = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, name=task, num_workers=0))
+        out[task] = evaluate_skill(c, skill, episodes, cfg.seed)
+    own, switch = (out[cfg.task.name]["eval/success_rate"], out["box_pushing_goal_switch"]["eval/success_rate"])
+    return {"figure": "goal_switch_transfer", "checkpoint": str(path), "trained_on": cfg.task.name,
+            "replan_every": cfg.task.replan_every, "iteration": meta.get("iteration"),
+            "env_steps": meta.get("env_steps"), "episodes": episodes,
+            "ratio": switch / own if own > 0 else float("nan"), "ratio_of": "goal-switch success / own-task success",
+            **{f"{task}/{k.split('/')[1]}": v for task, m in out.items() for k, v in m.items()}}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -216,7 +242,13 @@ def main() -> int:
         p.add_argument("--out", type=Path, default=Path("bench/results/mp3"))
     for p in (run_p, all_p):
         p.add_argument("--eval-every", type=int, default=50, help="iterations between curve evaluations")
+    sw_p = sub.add_parser("switch-eval", help="evaluate a box-pushing checkpoint with and without the goal switch")
+    sw_p.add_argument("checkpoint", type=Path)
+    sw_p.add_argument("--episodes", type=int, default=40)
     args = ap.parse_args()
+    if args.cmd == "switch-eval":
+        print(json.dumps(switch_eval(args.checkpoint, args.episodes)), flush=True)
+        return 0
     budget = int(args.steps) if args.steps else None
     if args.cmd in ("run", "all"):
         methods = [args.method] if args.cmd == "run" else list(JOBS[args.figure])
