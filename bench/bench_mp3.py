@@ -6,6 +6,7 @@ cores; a job writes ``<out>/<figure>/<method>_s<seed>.json`` (final evaluation +
 
     python bench/bench_mp3.py run box_pushing_dense mp3bb --seed 1 --steps 1e7 [--eval-every 50]
     python bench/bench_mp3.py run box_pushing_dense mp3bb --seed 0 --existing RUN_DIR   # import a past run
+    python bench/bench_mp3.py run box_pushing_dense mp3bb --seed 1 --steps 2e7 --extend  # continue a job
     python bench/bench_mp3.py summarize box_pushing_dense [--steps 1e7] [--energy-png out.png]
     python bench/bench_mp3.py all reach_sparse --steps 3e5          # every job, then summarize
     python bench/bench_mp3.py switch-eval RUN/checkpoints/latest.safetensors   # goal-switch transfer
@@ -42,7 +43,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from trpl_ros.cli.mp3_wiring import build_trainer  # noqa: E402
+from trpl_ros.cli.mp3_wiring import build_trainer, resume_trainer  # noqa: E402
+from trpl_ros.learning.config import apply_overrides  # noqa: E402
 from trpl_ros.learning.config import load_config  # noqa: E402
 from trpl_ros.learning.mp3_config import load_mp3_config  # noqa: E402
 from trpl_ros.learning.trainer import Trainer  # noqa: E402
@@ -93,17 +95,30 @@ def _evals(metrics: dict) -> dict:
     return {k: float(v) for k, v in metrics.items() if k.startswith("eval/")}
 
 
-def train_job(figure: str, method: str, seed: int, budget: int, out: Path, eval_every: int) -> dict:
-    """Train one run until ``budget`` env steps; final evaluation + the curve of periodic ones."""
+def train_job(figure: str, method: str, seed: int, budget: int, out: Path, eval_every: int,
+              previous: dict | None = None) -> dict:
+    """Train one run until ``budget`` env steps; final evaluation + the curve of periodic ones.
+
+    The run's final state is saved to ``out/final.safetensors``; with ``previous`` (an earlier
+    result of the same job) training continues from that checkpoint and the curves are joined.
+    """
     kind, config, extra = JOBS[figure][method]
-    overrides = COMMON + [f"seed={seed}", f"trainer.out_dir={out}", f"trainer.eval_every={eval_every}", *extra]
-    if kind == "mp3":
-        trainer = build_trainer(load_mp3_config(CFG / config, overrides + ["task.num_workers=1"]),
-                                default_callbacks=False)
+    if previous is not None:
+        path = Path(previous.get("checkpoint", ""))
+        if not path.is_file():
+            raise SystemExit(f"--extend: {figure}/{method}/s{seed} has no checkpoint to continue from ({path})")
+        edit = lambda data: apply_overrides(data, [f"trainer.eval_every={eval_every}"])  # noqa: E731
+        trainer = (resume_trainer(path, edit, default_callbacks=False) if kind == "mp3" else
+                   Trainer.from_checkpoint(path, config_edit=edit, default_callbacks=False))
     else:
-        trainer = Trainer(load_config(CFG / config, overrides + [f"env.id={kind}"]), default_callbacks=False)
+        overrides = COMMON + [f"seed={seed}", f"trainer.out_dir={out}", f"trainer.eval_every={eval_every}", *extra]
+        if kind == "mp3":
+            trainer = build_trainer(load_mp3_config(CFG / config, overrides + ["task.num_workers=1"]),
+                                    default_callbacks=False)
+        else:
+            trainer = Trainer(load_config(CFG / config, overrides + [f"env.id={kind}"]), default_callbacks=False)
     t0 = time.perf_counter()
-    curve = []
+    curve = [c for c in (previous or {}).get("curve", [])[:-1]]  # its last point is the final evaluation
     try:
         while trainer.env_steps < budget:
             metrics = trainer.train_iteration()
@@ -111,11 +126,13 @@ def train_job(figure: str, method: str, seed: int, budget: int, out: Path, eval_
                 curve.append({"env_steps": trainer.env_steps, **_evals(metrics)})
                 print(json.dumps({"job": f"{figure}/{method}/s{seed}", **curve[-1]}), file=sys.stderr, flush=True)
         final = _evals(trainer.evaluate())
+        checkpoint = trainer.save(Path(out) / "final.safetensors")
     finally:
         trainer.close()
     curve.append({"env_steps": trainer.env_steps, **final})
+    wall = time.perf_counter() - t0 + float((previous or {}).get("wall_s", 0.0))
     return {"figure": figure, "method": method, "seed": seed, "env_steps": trainer.env_steps,
-            "wall_s": time.perf_counter() - t0, "final": final, "curve": curve}
+            "wall_s": wall, "final": final, "curve": curve, "checkpoint": str(checkpoint)}
 
 
 def import_job(figure: str, method: str, seed: int, run_dir: Path) -> dict:
@@ -231,6 +248,8 @@ def main() -> int:
     run_p.add_argument("method")
     run_p.add_argument("--seed", type=int, default=0)
     run_p.add_argument("--existing", type=Path, default=None, help="import this run dir instead of training")
+    run_p.add_argument("--extend", action="store_true",
+                       help="continue the stored job from its final checkpoint up to --steps")
     all_p = sub.add_parser("all", help="every method and seed of a figure, then summarize")
     all_p.add_argument("figure", choices=list(JOBS))
     all_p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -262,9 +281,10 @@ def main() -> int:
                 if args.cmd == "run" and args.existing:
                     result = import_job(args.figure, method, seed, args.existing)
                 else:
+                    previous = json.loads(dest.read_text()) if args.cmd == "run" and args.extend else None
                     result = train_job(args.figure, method, seed, budget or int(DEFAULT_STEPS[args.figure]),
                                        Path("/tmp/bench_mp3_runs") / args.figure / f"{method}_s{seed}",
-                                       args.eval_every)
+                                       args.eval_every, previous)
                 dest.write_text(json.dumps(result, indent=1))
                 print(json.dumps({"job": dest.name, "env_steps": result["env_steps"], **result["final"]}),
                       file=sys.stderr, flush=True)
