@@ -167,7 +167,13 @@ def load_results(out: Path, figure: str) -> dict[str, list[dict]]:
     return runs
 
 
-def summarize(figure: str, runs: dict[str, list[dict]], budget: int | None) -> dict:
+def steps_to(result: dict, threshold: float, budget: int | None) -> int | None:
+    """Env steps of the first curve evaluation with success >= ``threshold`` (within ``budget``)."""
+    return next((c["env_steps"] for c in result["curve"]
+                 if c["eval/success_rate"] >= threshold and (budget is None or c["env_steps"] <= budget)), None)
+
+
+def summarize(figure: str, runs: dict[str, list[dict]], budget: int | None, threshold: float = 0.8) -> dict:
     subject, baseline = RATIOS[figure]
     methods = {}
     for method, results in runs.items():
@@ -178,6 +184,7 @@ def summarize(figure: str, runs: dict[str, list[dict]], budget: int | None) -> d
         methods[method] = {"success_iqm": iqm, "ci95": [lo, hi], "success_per_seed": success.tolist(),
                            "seeds": [r["seed"] for r in results],
                            "env_steps_per_seed": [p["env_steps"] for p in points],
+                           f"steps_to_success_{threshold:g}": [steps_to(r, threshold, budget) for r in results],
                            # step-based evaluations report neither (nan there)
                            "final_position_error_m": mean("eval/final_position_error_m"),
                            "energy_mean": mean("eval/energy_mean"), "jerk_rms_rad_s3": mean("eval/jerk_rms"),
@@ -253,9 +260,12 @@ def main() -> int:
     all_p = sub.add_parser("all", help="every method and seed of a figure, then summarize")
     all_p.add_argument("figure", choices=list(JOBS))
     all_p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    all_p.add_argument("--success-threshold", type=float, default=0.8)
     sum_p = sub.add_parser("summarize", help="one JSON line from the stored jobs of a figure")
     sum_p.add_argument("figure", choices=list(JOBS))
     sum_p.add_argument("--energy-png", type=Path, default=None)
+    sum_p.add_argument("--success-threshold", type=float, default=0.8,
+                       help="report each seed's env steps to its first evaluation at this success")
     for p in (run_p, all_p, sum_p):
         p.add_argument("--steps", type=float, default=None, help="env-step budget per run")
         p.add_argument("--out", type=Path, default=Path("bench/results/mp3"))
@@ -293,7 +303,7 @@ def main() -> int:
     runs = load_results(args.out, args.figure)
     if not runs:
         raise SystemExit(f"no results under {args.out / args.figure}; run the jobs first")
-    print(json.dumps(summarize(args.figure, runs, budget)), flush=True)
+    print(json.dumps(summarize(args.figure, runs, budget, args.success_threshold)), flush=True)
     if args.cmd == "summarize" and args.energy_png:
         family = "box_pushing" if args.figure.startswith("box_pushing") else "reach"
         print(json.dumps(energy_png(args.out, budget, args.energy_png, family)), flush=True)
