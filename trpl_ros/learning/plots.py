@@ -68,7 +68,7 @@ def plot_energy_vs_precision(points: dict, path: str | Path, title: str = "") ->
         ax.scatter(np.asarray(error), np.asarray(energy), s=12, label=label, alpha=0.7)
     ax.set_xscale("log")
     ax.set_yscale("log")
-    # 1-2-5 ticks with plain labels: matplotlib's labelled minor log ticks collide on the narrow
+    # 1-2-3-5-7 ticks with plain labels: matplotlib's labelled minor log ticks collide on the narrow
     # ranges these plots have, and without them a decade shows one label.
     values = {"x": np.concatenate([np.ravel(e) for _, e in points.values()]),
               "y": np.concatenate([np.ravel(en) for en, _ in points.values()])}
@@ -76,7 +76,7 @@ def plot_energy_vs_precision(points: dict, path: str | Path, title: str = "") ->
         v = values[name][np.isfinite(values[name]) & (values[name] > 0)]
         if v.size:
             decades = 10.0 ** np.arange(np.floor(np.log10(v.min())) - 1, np.ceil(np.log10(v.max())) + 1)
-            ticks = [t for t in np.outer(decades, [1, 2, 5]).ravel() if v.min() / 1.5 <= t <= v.max() * 1.5]
+            ticks = [t for t in np.outer(decades, [1, 2, 3, 5, 7]).ravel() if v.min() / 1.5 <= t <= v.max() * 1.5]
             axis.set_major_locator(matplotlib.ticker.FixedLocator(ticks))
             axis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda t, _: f"{t:g}"))
             axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
