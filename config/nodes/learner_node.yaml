@@ -2,12 +2,14 @@
 /**/learner_node:
   ros__parameters:
     # MP3 experiment YAML (algorithm.name: mp3): task, replanning interval (null = MP3-BB), MP,
-    # policy, TRPL/PPO update, trainer (iterations, samples_per_iteration, checkpoint_every, out_dir).
+    # policy, TRPL/PPO update, trainer (iterations, samples_per_iteration, checkpoint_every, out_dir);
+    # or algorithm.name: mp3_vlearn (e.g. config/experiments/mp3_vlearn_box_pushing_dense.yaml):
+    # off-policy Vlearn, which in topic mode also learns from episodes of older policy versions.
     config: config/experiments/mp3bb_reach.yaml
     # train --set style overrides, applied to the config (and to a resumed checkpoint's config).
     overrides: ["trainer.progress_bar=false"]
     # local: in-process rollouts (the fast path, what `train` runs);
-    # topic: on-policy episodes from learner/episodes (planner_node stacks, any namespaces).
+    # topic: episodes from learner/episodes (planner_node stacks, any namespaces).
     rollouts: local
     # "" (new run) | a checkpoint path | auto (<out_dir>/checkpoints/latest.safetensors if present).
     resume: ""
