@@ -55,7 +55,8 @@ def test_local_rollouts_publish_each_policy_and_resume_exactly(spawn, python, pr
                                           out_dir=str(out), iterations=3, resume="auto"))
     assert p.spin_until(lambda: resumed.proc.poll() is not None, 60.0), resumed.log()
     assert resumed.proc.returncode == 0 and "iteration 3/3" in resumed.log(), resumed.log()
-    p.spin_for(0.5)
+    # The learner waits for the readers' acks before exiting; the probe may still be dispatching.
+    p.spin_until(lambda: any(payload_version(bytes(m.data)) == 3 for m in policies), 5.0)
 
     # The uninterrupted run in-process, as `train` runs it.
     cfg = load_mp3_config(config, LOCAL_OVERRIDES + [f"trainer.out_dir={tmp_path / 'ref'}", "trainer.iterations=3"])

@@ -90,7 +90,61 @@ def evaluate_mean_weights(rollouts, policy, mp, num_episodes: int, seed: int, *,
     return metrics
 
 
-class MP3Trainer:
+class MPEpisodesMixin:
+    """What every trainer of MP episodes shares (``MP3Trainer``, ``mp3_vlearn.MP3VlearnTrainer``):
+    the episode layout of ``cfg.task`` on the source's task, the MP, sampling, evaluation, the
+    skill description and closing the episode source. Needs ``cfg``, ``rollouts``, ``policy``,
+    ``generator`` and ``recorder``."""
+
+    sampler_updates_normalizer = True
+    """Whether a collecting sampler merges its observations into the policy's normalizer."""
+
+    def _init_layout(self, cfg, task) -> int:
+        """Set horizon, control period, segments, episodes per iteration, observation kind and
+        the MP from ``cfg`` and the episode source's ``task``; returns the policy input size."""
+        t = cfg.trainer
+        self.horizon, self.control_dt_s = int(task.horizon), float(task.control_dt_s)
+        k = cfg.task.replan_every
+        if k is not None and k > self.horizon:
+            raise ConfigError(f"task.replan_every: expected <= the horizon {self.horizon} (or null), got {k}")
+        self.segments = segments_per_episode(self.horizon, k)
+        if t.samples_per_iteration % self.segments:
+            raise ConfigError(f"trainer.samples_per_iteration: expected a multiple of the {self.segments} "
+                              f"segments per episode, got {t.samples_per_iteration}")
+        self.episodes_per_iteration = t.samples_per_iteration // self.segments
+        self.use_context = cfg.task.observation == "context" or (cfg.task.observation == "auto" and k is None)
+        self.append_phase = bool(cfg.task.append_phase and k is not None)
+        self.mp = WeightSpaceMP(cfg.mp, task.duration_s, self.control_dt_s)
+        return (task.context_obs_dim if self.use_context else task.obs_dim) + int(self.append_phase)
+
+    def sampler(self, deterministic: bool = False) -> SegmentSampler:
+        """A fresh ``SegmentSampler`` of the current policy (mean weights if ``deterministic``)."""
+        return SegmentSampler(self.policy, self.horizon, self.cfg.task.replan_every, self.append_phase,
+                              None if deterministic else self.generator, deterministic,
+                              update_normalizer=self.sampler_updates_normalizer and not deterministic)
+
+    def evaluate(self, episodes: Optional[int] = None) -> dict[str, float]:
+        """Mean-weight episodes on fixed contexts (the same every call): return, success,
+        energy, final errors, and ``eval/jerk_rms`` with a recorder."""
+        return evaluate_mean_weights(self.rollouts, self.policy, self.mp, episodes or self.cfg.trainer.eval_episodes,
+                                     self.cfg.seed, horizon=self.horizon, replan_every=self.cfg.task.replan_every,
+                                     append_phase=self.append_phase, control_dt_s=self.control_dt_s,
+                                     recorder=self.recorder)
+
+    def skill_meta(self) -> dict:
+        """The self-description the planner node rebuilds the skill from (``mp3_skill``)."""
+        c = self.cfg
+        return skill_meta(c.task.name, c.task.overrides, self.horizon, self.control_dt_s, c.task.replan_every,
+                          c.task.condition_on_desired, self.use_context, self.append_phase, c.mp, self.policy,
+                          c.policy)
+
+    def close(self) -> None:
+        close = getattr(self.rollouts, "close", None)
+        if close is not None:
+            close()
+
+
+class MP3Trainer(MPEpisodesMixin):
     """Owns the MP, networks, optimizers, RNG and the episode source of one MP3 run.
 
     Parameters
@@ -117,20 +171,7 @@ class MP3Trainer:
         torch.set_num_threads(t.torch_threads)
         torch.manual_seed(cfg.seed)
         self.rollouts = make_rollouts(cfg)
-        task = self.rollouts.task
-        self.horizon, self.control_dt_s = int(task.horizon), float(task.control_dt_s)
-        k = cfg.task.replan_every
-        if k is not None and k > self.horizon:
-            raise ConfigError(f"task.replan_every: expected <= the horizon {self.horizon} (or null), got {k}")
-        self.segments = segments_per_episode(self.horizon, k)
-        if t.samples_per_iteration % self.segments:
-            raise ConfigError(f"trainer.samples_per_iteration: expected a multiple of the {self.segments} "
-                              f"segments per episode, got {t.samples_per_iteration}")
-        self.episodes_per_iteration = t.samples_per_iteration // self.segments
-        self.use_context = cfg.task.observation == "context" or (cfg.task.observation == "auto" and k is None)
-        self.append_phase = bool(cfg.task.append_phase and k is not None)
-        obs_dim = (task.context_obs_dim if self.use_context else task.obs_dim) + int(self.append_phase)
-        self.mp = WeightSpaceMP(cfg.mp, task.duration_s, self.control_dt_s)
+        obs_dim = self._init_layout(cfg, self.rollouts.task)
         self.policy = build_policy(cfg, obs_dim, self.mp.num_params)
         self.value = (ValueNetwork(obs_dim, cfg.value.hidden, cfg.value.activation, cfg.policy.normalize_obs,
                                    cfg.policy.obs_clip) if cfg.value.use_critic else None)
@@ -148,13 +189,6 @@ class MP3Trainer:
             self.callbacks += [CheckpointCallback(), ProgressBar(t.progress_bar)]
         self.callbacks += list(callbacks)
 
-    # ---------------------------------------------------------------- sampling
-    def sampler(self, deterministic: bool = False) -> SegmentSampler:
-        """A fresh ``SegmentSampler`` of the current policy (mean weights if ``deterministic``)."""
-        return SegmentSampler(self.policy, self.horizon, self.cfg.task.replan_every, self.append_phase,
-                              None if deterministic else self.generator, deterministic,
-                              update_normalizer=not deterministic)
-
     def collect(self):
         """Run one iteration's episodes; returns the ``OnPolicyBatch`` and episode statistics."""
         sampler = self.sampler()
@@ -170,15 +204,6 @@ class MP3Trainer:
                  **{k.replace("return_mean", "episodic_return"): v
                     for k, v in episode_metrics(rollout, "charts").items()}}
         return batch, stats
-
-    # ---------------------------------------------------------------- evaluation
-    def evaluate(self, episodes: Optional[int] = None) -> dict[str, float]:
-        """Mean-weight episodes on fixed contexts (the same every call): return, success,
-        energy, final errors, and ``eval/jerk_rms`` with a recorder."""
-        return evaluate_mean_weights(self.rollouts, self.policy, self.mp, episodes or self.cfg.trainer.eval_episodes,
-                                     self.cfg.seed, horizon=self.horizon, replan_every=self.cfg.task.replan_every,
-                                     append_phase=self.append_phase, control_dt_s=self.control_dt_s,
-                                     recorder=self.recorder)
 
     # ---------------------------------------------------------------- loop
     def train_iteration(self) -> dict[str, float]:
@@ -205,13 +230,6 @@ class MP3Trainer:
     def is_best(self, metrics: dict[str, float]) -> bool:
         """Record and report whether this evaluation beats the best (success, then return)."""
         return record_if_best(self, metrics)
-
-    def skill_meta(self) -> dict:
-        """The self-description the planner node rebuilds the skill from (``mp3_skill``)."""
-        c = self.cfg
-        return skill_meta(c.task.name, c.task.overrides, self.horizon, self.control_dt_s, c.task.replan_every,
-                          c.task.condition_on_desired, self.use_context, self.append_phase, c.mp, self.policy,
-                          c.policy)
 
     def policy_payload(self) -> bytes:
         """The ``/learner/policy`` bytes of the current policy (``mp3_skill.load_skill`` reads them)."""
@@ -261,9 +279,4 @@ class MP3Trainer:
         trainer = cls(from_dict(MP3ExperimentConfig, data), make_rollouts, **kwargs)
         trainer.load_state(path)
         return trainer
-
-    def close(self) -> None:
-        close = getattr(self.rollouts, "close", None)
-        if close is not None:
-            close()
 

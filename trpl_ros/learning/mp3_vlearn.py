@@ -36,7 +36,6 @@ from typing import Any, Callable, Optional, Sequence
 import numpy as np
 import torch
 
-from trpl_ros.learning.algorithms.mp3 import SegmentSampler
 from trpl_ros.learning.algorithms.vlearn import ReplayBatch, ReplayBuffer, VlearnConfig, make_agent
 from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
                                           load_optimizers, module_tensors, optimizers_tensors, save_checkpoint)
@@ -45,8 +44,8 @@ from trpl_ros.learning.config import (ConfigError, PolicyConfig, TrainerConfig, 
 from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
 from trpl_ros.learning.mp3_config import MP3TaskConfig, MPConfig, read_experiment_yaml
 from trpl_ros.learning.mp3_metrics import episode_metrics
-from trpl_ros.learning.mp3_skill import WeightSpaceMP, skill_bytes, skill_meta
-from trpl_ros.learning.mp3_trainer import evaluate_mean_weights, segments_per_episode
+from trpl_ros.learning.mp3_skill import skill_bytes
+from trpl_ros.learning.mp3_trainer import MPEpisodesMixin
 from trpl_ros.learning.trainer import CheckpointCallback, build_policy, derived_seeds, record_if_best, run_training
 
 METHOD = "mp3_vlearn"
@@ -166,7 +165,7 @@ def segment_transitions(records: list[dict], slots) -> ReplayBatch:
     return ReplayBatch(**{f: torch.cat([getattr(p, f) for p in parts]) for f in ReplayBuffer._FIELDS})
 
 
-class MP3VlearnTrainer:
+class MP3VlearnTrainer(MPEpisodesMixin):
     """Owns the MP, the Vlearn agent, the replay buffer, the RNG and the episode source of one run.
 
     Parameters
@@ -181,6 +180,8 @@ class MP3VlearnTrainer:
 
     off_policy = True
     """The learner node keeps episodes of older policy versions for this trainer."""
+    sampler_updates_normalizer = False
+    """Normalizers are merged after collection (``learn_from_segments``), policy and critics alike."""
 
     def __init__(self, cfg: MP3VlearnExperimentConfig, make_rollouts: Callable[[Any], Any],
                  callbacks: Sequence[Any] = (), default_callbacks: bool = True,
@@ -190,20 +191,7 @@ class MP3VlearnTrainer:
         torch.set_num_threads(t.torch_threads)
         torch.manual_seed(cfg.seed)
         self.rollouts = make_rollouts(cfg)
-        task = self.rollouts.task
-        self.horizon, self.control_dt_s = int(task.horizon), float(task.control_dt_s)
-        k = cfg.task.replan_every
-        if k is not None and k > self.horizon:
-            raise ConfigError(f"task.replan_every: expected <= the horizon {self.horizon} (or null), got {k}")
-        self.segments = segments_per_episode(self.horizon, k)
-        if t.samples_per_iteration % self.segments:
-            raise ConfigError(f"trainer.samples_per_iteration: expected a multiple of the {self.segments} "
-                              f"segments per episode, got {t.samples_per_iteration}")
-        self.episodes_per_iteration = t.samples_per_iteration // self.segments
-        self.use_context = cfg.task.observation == "context" or (cfg.task.observation == "auto" and k is None)
-        self.append_phase = bool(cfg.task.append_phase and k is not None)
-        obs_dim = (task.context_obs_dim if self.use_context else task.obs_dim) + int(self.append_phase)
-        self.mp = WeightSpaceMP(cfg.mp, task.duration_s, self.control_dt_s)
+        obs_dim = self._init_layout(cfg, self.rollouts.task)
         self.agent = make_agent(build_policy(cfg, obs_dim, self.mp.num_params), obs_dim, cfg.value.hidden,
                                 cfg.value.activation, a, cfg.policy.normalize_obs, cfg.policy.obs_clip)
         self.buffer = ReplayBuffer(a.buffer_size, obs_dim, self.mp.num_params)
@@ -224,13 +212,6 @@ class MP3VlearnTrainer:
     def policy(self):
         """pi_phi, the policy the planners run (a ``GaussianPolicy`` with its LayerNorm)."""
         return self.agent.policy
-
-    # ---------------------------------------------------------------- sampling
-    def sampler(self, deterministic: bool = False) -> SegmentSampler:
-        """A fresh ``SegmentSampler`` of pi_phi (mean weights if ``deterministic``). The normalizers
-        are merged after collection (``learn_from_segments``), for policy and critics alike."""
-        return SegmentSampler(self.policy, self.horizon, self.cfg.task.replan_every, self.append_phase,
-                              None if deterministic else self.generator, deterministic, update_normalizer=False)
 
     # ---------------------------------------------------------------- learning
     def learn_from_segments(self, records: list[dict], slots) -> dict[str, float]:
@@ -277,13 +258,6 @@ class MP3VlearnTrainer:
         metrics["time/update_s"] = t2 - t1
         return metrics
 
-    def evaluate(self, episodes: Optional[int] = None) -> dict[str, float]:
-        """Mean-weight episodes on fixed contexts, exactly as ``MP3Trainer.evaluate``."""
-        return evaluate_mean_weights(self.rollouts, self.policy, self.mp, episodes or self.cfg.trainer.eval_episodes,
-                                     self.cfg.seed, horizon=self.horizon, replan_every=self.cfg.task.replan_every,
-                                     append_phase=self.append_phase, control_dt_s=self.control_dt_s,
-                                     recorder=self.recorder)
-
     def train(self) -> dict[str, float]:
         """Run until ``trainer.iterations``; returns the last iteration's metrics."""
         return run_training(self)
@@ -292,12 +266,9 @@ class MP3VlearnTrainer:
 
     # ---------------------------------------------------------------- skill and checkpoints
     def skill_meta(self) -> dict:
-        """The self-description the planner node rebuilds the skill from (``mp3_skill``)."""
-        c = self.cfg
-        meta = skill_meta(c.task.name, c.task.overrides, self.horizon, self.control_dt_s, c.task.replan_every,
-                          c.task.condition_on_desired, self.use_context, self.append_phase, c.mp, self.policy,
-                          c.policy)
-        meta["policy"]["layer_norm"] = bool(c.algorithm.layer_norm)
+        """``MPEpisodesMixin.skill_meta`` plus the LayerNorm flag the planner rebuilds the policy with."""
+        meta = super().skill_meta()
+        meta["policy"]["layer_norm"] = bool(self.cfg.algorithm.layer_norm)
         return meta
 
     def policy_payload(self) -> bytes:
@@ -352,8 +323,3 @@ class MP3VlearnTrainer:
         trainer = cls(from_dict(MP3VlearnExperimentConfig, data), make_rollouts, **kwargs)
         trainer.load_state(path)
         return trainer
-
-    def close(self) -> None:
-        close = getattr(self.rollouts, "close", None)
-        if close is not None:
-            close()

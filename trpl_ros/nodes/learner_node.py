@@ -47,6 +47,7 @@ from trpl_ros.nodes import common, convert
 from trpl_ros.nodes.episode_batch import Episode, EpisodeLedger, assemble, check_layout
 from trpl_ros.nodes.episode_record import RecordError, decode_episode
 from trpl_ros.sim.tasks import make_task
+from rclpy.duration import Duration
 from rclpy.node import Node
 
 DEFAULTS = {
@@ -201,6 +202,11 @@ class LearnerNode(Node):
         self.get_logger().info(f"training done at iteration {t.iteration}; checkpoint "
                                f"{t.out_dir / 'checkpoints' / 'latest.safetensors'}")
         if self.p["on_done"] == "exit":
+            # Exiting right after the last publish can lose the final policy and metrics
+            # (reliable delivery still in flight): wait for the readers' acks, at most 2 s each.
+            for pub in (self.pub_policy, self.pub_metrics):
+                if pub.get_subscription_count() > 0:
+                    pub.wait_for_all_acked(Duration(seconds=2.0))
             raise SystemExit(0)
 
     # ---- local rollouts ------------------------------------------------------------------
