@@ -46,6 +46,11 @@ class MP3TaskConfig:
     num_workers: int = 0
     """Rollout worker processes; 0 simulates in the training process (same numbers either way)."""
 
+    def __post_init__(self):
+        k = self.replan_every
+        if k is not None and k < 1:
+            raise ConfigError(f"task.replan_every: expected an integer >= 1 or null (MP3-BB), got {k}")
+
 
 @dataclass
 class MPConfig:
@@ -107,9 +112,6 @@ class MP3ExperimentConfig:
             raise ConfigError(f"algorithm.name: expected {METHOD!r} for an MP3 experiment, got {self.algorithm.name!r}")
         if self.mp.type not in MP_TYPES:
             raise ConfigError(f"mp.type: expected one of {MP_TYPES}, got {self.mp.type!r}")
-        k = self.task.replan_every
-        if k is not None and k < 1:
-            raise ConfigError(f"task.replan_every: expected an integer >= 1 or null (MP3-BB), got {k}")
 
     @property
     def black_box(self) -> bool:

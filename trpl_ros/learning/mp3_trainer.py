@@ -96,6 +96,8 @@ class MPEpisodesMixin:
     skill description and closing the episode source. Needs ``cfg``, ``rollouts``, ``policy``,
     ``generator`` and ``recorder``."""
 
+    config_class: type
+    """The experiment config dataclass checkpoints of this trainer are read back into."""
     sampler_updates_normalizer = True
     """Whether a collecting sampler merges its observations into the policy's normalizer."""
 
@@ -143,6 +145,19 @@ class MPEpisodesMixin:
         if close is not None:
             close()
 
+    def save(self, path: str | Path) -> Path:
+        """Write the full training state and the skill description to ``path`` (atomic)."""
+        return save_checkpoint(path, *self.state_tensors())
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, make_rollouts: Callable, config_edit: Optional[Callable] = None,
+                        **kwargs):
+        """A trainer resumed from ``path`` with the checkpoint's config (optionally edited)."""
+        data = checkpoint_config(path, config_edit)
+        trainer = cls(from_dict(cls.config_class, data), make_rollouts, **kwargs)
+        trainer.load_state(path)
+        return trainer
+
 
 class MP3Trainer(MPEpisodesMixin):
     """Owns the MP, networks, optimizers, RNG and the episode source of one MP3 run.
@@ -160,6 +175,8 @@ class MP3Trainer(MPEpisodesMixin):
         ``recorder(policy_fn, mp, num_episodes, seed) -> executed q [E, T + 1, 7] (rad)``;
         given, evaluations also report ``eval/jerk_rms`` (rad/s^3) of the executed trajectories.
     """
+
+    config_class = MP3ExperimentConfig
 
     def __init__(self, cfg: MP3ExperimentConfig, make_rollouts: Callable[[MP3ExperimentConfig], Any],
                  callbacks: Sequence[Any] = (), default_callbacks: bool = True,
@@ -249,10 +266,6 @@ class MP3Trainer(MPEpisodesMixin):
                 "best": self.best, "optimizer_param_groups": groups, "skill": self.skill_meta()}
         return tensors, meta
 
-    def save(self, path: str | Path) -> Path:
-        """Write the full training state and the skill description to ``path`` (atomic)."""
-        return save_checkpoint(path, *self.state_tensors())
-
     def load_state(self, path: str | Path) -> None:
         """Restore the full training state from checkpoint ``path`` (written by ``save``)."""
         path = Path(path)
@@ -270,13 +283,4 @@ class MP3Trainer(MPEpisodesMixin):
         torch.set_rng_state(tensors["rng/torch"])
         self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])
         self.best = meta.get("best")
-
-    @classmethod
-    def from_checkpoint(cls, path: str | Path, make_rollouts: Callable, config_edit: Optional[Callable] = None,
-                        **kwargs) -> "MP3Trainer":
-        """A trainer resumed from ``path`` with the checkpoint's config (optionally edited)."""
-        data = checkpoint_config(path, config_edit)
-        trainer = cls(from_dict(MP3ExperimentConfig, data), make_rollouts, **kwargs)
-        trainer.load_state(path)
-        return trainer
 

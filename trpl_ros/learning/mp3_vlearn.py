@@ -37,8 +37,8 @@ import numpy as np
 import torch
 
 from trpl_ros.learning.algorithms.vlearn import ReplayBatch, ReplayBuffer, VlearnConfig, make_agent
-from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
-                                          load_optimizers, module_tensors, optimizers_tensors, save_checkpoint)
+from trpl_ros.learning.checkpoint import (CheckpointError, load_checkpoint, load_module, load_optimizers,
+                                          module_tensors, optimizers_tensors)
 from trpl_ros.learning.config import (ConfigError, PolicyConfig, TrainerConfig, apply_overrides, from_dict,
                                       to_dict)
 from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
@@ -99,9 +99,6 @@ class MP3VlearnExperimentConfig:
                               f"got {self.algorithm.name!r}")
         if self.algorithm.squash:
             raise ConfigError("algorithm.squash: MP weights are unbounded; set it to false")
-        k = self.task.replan_every
-        if k is not None and k < 1:
-            raise ConfigError(f"task.replan_every: expected an integer >= 1 or null (MP3-BB), got {k}")
 
     @property
     def black_box(self) -> bool:
@@ -178,6 +175,7 @@ class MP3VlearnTrainer(MPEpisodesMixin):
         As ``MP3Trainer``.
     """
 
+    config_class = MP3VlearnExperimentConfig
     off_policy = True
     """The learner node keeps episodes of older policy versions for this trainer."""
     sampler_updates_normalizer = False
@@ -292,10 +290,6 @@ class MP3VlearnTrainer(MPEpisodesMixin):
                 "skill": self.skill_meta()}
         return tensors, meta
 
-    def save(self, path: str | Path) -> Path:
-        """Write the full training state (replay buffer included) and the skill to ``path`` (atomic)."""
-        return save_checkpoint(path, *self.state_tensors())
-
     def load_state(self, path: str | Path) -> None:
         """Restore the full training state from checkpoint ``path`` (written by ``save``)."""
         path = Path(path)
@@ -314,12 +308,3 @@ class MP3VlearnTrainer(MPEpisodesMixin):
         torch.set_rng_state(tensors["rng/torch"])
         self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])
         self.best = meta.get("best")
-
-    @classmethod
-    def from_checkpoint(cls, path: str | Path, make_rollouts: Callable, config_edit: Optional[Callable] = None,
-                        **kwargs) -> "MP3VlearnTrainer":
-        """A trainer resumed from ``path`` with the checkpoint's config (optionally edited)."""
-        data = checkpoint_config(path, config_edit)
-        trainer = cls(from_dict(MP3VlearnExperimentConfig, data), make_rollouts, **kwargs)
-        trainer.load_state(path)
-        return trainer
