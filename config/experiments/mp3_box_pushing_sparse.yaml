@@ -27,7 +27,8 @@ policy:
 value:
   use_critic: true
   hidden: [32, 32]
-  activation: tanh
+  activation: relu
+  normalize_targets: true
 algorithm:
   name: mp3
   surrogate: trpl

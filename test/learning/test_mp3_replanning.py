@@ -75,7 +75,8 @@ def test_trust_region_holds_per_state_on_every_update(tmp_path):
     check = _CheckTrustRegion()
     trainer.callbacks.append(check)
     for _ in range(2):
-        batch, _ = trainer.collect()
+        sampler, rollout, _ = trainer.collect()
+        batch = trainer.make_batch(sampler, rollout.segments, trainer.episodes_per_iteration)
         policy_update(trainer.policy, trainer.value, trainer.optimizers, batch, trainer.cfg.algorithm,
                       trainer.generator)
         with torch.no_grad():

@@ -39,6 +39,9 @@ class MP3TaskConfig:
     """Condition each ProDMP segment on the last desired state (thesis) instead of the measured one."""
     observation: str = "auto"
     """Policy input: auto (context for MP3-BB, full state when replanning) | context | full."""
+    observe_desired: bool = False
+    """With the full observation, append the state each segment is conditioned on (q_b, qd_b;
+    14 values): the policy's relative goal is q_b + goal_scale * w_g, so it needs q_b."""
     append_phase: bool = True
     """When replanning, append t_k / T to the observation (the thesis adds the time)."""
     invalid_trajectory: str = "execute"
@@ -83,8 +86,13 @@ class MP3ValueConfig:
     """Learn V(s) on segment returns (GAE over segments); False uses the batch-mean baseline."""
     hidden: list = field(default_factory=lambda: [32, 32])
     """Hidden layer widths of the value network (table B.2: [32, 32])."""
-    activation: str = "tanh"
-    """Hidden activation of the value network."""
+    activation: str = "relu"
+    """Hidden activation of the value network (table B.2: relu for MP3 and MP3-BB)."""
+    normalize_targets: bool = False
+    """Fit V in standardized units (V = mu + sigma f(s), mu and sigma of each batch's targets,
+    output-preserving rescale of the head; ``policy.ValueNetwork``). Off, a critic of raw
+    segment returns (about -200 on box pushing) explains none of their variance (issue 15); the
+    shipped MP3 configs turn it on (default off: checkpoints written before it load unchanged)."""
 
 
 @dataclass

@@ -35,7 +35,7 @@ from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
 from trpl_ros.learning.mp3_config import MP3ExperimentConfig
 from trpl_ros.learning.mp3_metrics import episode_metrics, jerk_rms
 from trpl_ros.learning.mp3_skill import WeightSpaceMP, skill_bytes, skill_meta
-from trpl_ros.learning.policy import ValueNetwork
+from trpl_ros.learning.policy import ValueNetwork, gaussian_log_prob
 from trpl_ros.learning.trainer import (CheckpointCallback, build_policy, derived_seeds, record_if_best,
                                        run_training)
 
@@ -98,8 +98,9 @@ class MPEpisodesMixin:
 
     config_class: type
     """The experiment config dataclass checkpoints of this trainer are read back into."""
-    sampler_updates_normalizer = True
-    """Whether a collecting sampler merges its observations into the policy's normalizer."""
+    sampler_updates_normalizer = False
+    """Whether a collecting sampler merges its observations into the policy's normalizer (no
+    trainer does: statistics change between iterations, never within one)."""
 
     def _init_layout(self, cfg, task) -> int:
         """Set horizon, control period, segments, episodes per iteration, observation kind and
@@ -117,7 +118,9 @@ class MPEpisodesMixin:
         self.use_context = cfg.task.observation == "context" or (cfg.task.observation == "auto" and k is None)
         self.append_phase = bool(cfg.task.append_phase and k is not None)
         self.mp = WeightSpaceMP(cfg.mp, task.duration_s, self.control_dt_s)
-        return (task.context_obs_dim if self.use_context else task.obs_dim) + int(self.append_phase)
+        self.observe_desired = bool(getattr(cfg.task, "observe_desired", False) and not self.use_context)
+        obs_dim = task.context_obs_dim if self.use_context else task.obs_dim + 14 * self.observe_desired
+        return obs_dim + int(self.append_phase)
 
     def sampler(self, deterministic: bool = False) -> SegmentSampler:
         """A fresh ``SegmentSampler`` of the current policy (mean weights if ``deterministic``)."""
@@ -138,7 +141,7 @@ class MPEpisodesMixin:
         c = self.cfg
         return skill_meta(c.task.name, c.task.overrides, self.horizon, self.control_dt_s, c.task.replan_every,
                           c.task.condition_on_desired, self.use_context, self.append_phase, c.mp, self.policy,
-                          c.policy)
+                          c.policy, self.observe_desired)
 
     def close(self) -> None:
         close = getattr(self.rollouts, "close", None)
@@ -191,7 +194,8 @@ class MP3Trainer(MPEpisodesMixin):
         obs_dim = self._init_layout(cfg, self.rollouts.task)
         self.policy = build_policy(cfg, obs_dim, self.mp.num_params)
         self.value = (ValueNetwork(obs_dim, cfg.value.hidden, cfg.value.activation, cfg.policy.normalize_obs,
-                                   cfg.policy.obs_clip) if cfg.value.use_critic else None)
+                                   cfg.policy.obs_clip, cfg.value.normalize_targets)
+                      if cfg.value.use_critic else None)
         self.optimizers = make_optimizers(self.policy, self.value, a)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.recorder = recorder
@@ -207,31 +211,58 @@ class MP3Trainer(MPEpisodesMixin):
         self.callbacks += list(callbacks)
 
     def collect(self):
-        """Run one iteration's episodes; returns the ``OnPolicyBatch`` and episode statistics."""
+        """Run one iteration's episodes; returns the sampler, the rollout and episode statistics."""
         sampler = self.sampler()
         seed = derived_seeds(self.cfg.seed, _COLLECT, self.iteration, n=1)[0]
         rollout = self.rollouts.run(sampler, self.mp, self.episodes_per_iteration, seed)
-        if self.value is not None:
-            for rec in sampler.records:
-                self.value.obs_normalizer.update(rec["obs"])
-        a = self.cfg.algorithm
-        batch = mp3_batch(sampler, rollout.segments, self.episodes_per_iteration, self.value, a.gamma, a.gae_lambda)
         self.env_steps += int(np.sum(rollout.lengths))
-        stats = {"charts/episodes": float(self.episodes_per_iteration), "charts/samples": float(len(batch)),
+        stats = {"charts/episodes": float(self.episodes_per_iteration),
                  **{k.replace("return_mean", "episodic_return"): v
                     for k, v in episode_metrics(rollout, "charts").items()}}
-        return batch, stats
+        return sampler, rollout, stats
+
+    def make_batch(self, sampler: SegmentSampler, segments, num_episodes: int):
+        """The ``OnPolicyBatch`` of a finished collection (``learn`` updates on it).
+
+        ``sampler.records`` are the policy calls of the iteration's episodes (recorded by the
+        rollout, or rebuilt from episode records by ``learner_node``), ``segments`` their slots.
+        The policy's and the critic's normalizers merge all of the iteration's policy inputs
+        here, once; with a normalizer on, the old distributions are then recomputed under the
+        new statistics, so the trust region is centred on the policy the update starts from
+        for every segment (collection runs with frozen statistics).
+        """
+        for rec in sampler.records:
+            self.policy.obs_normalizer.update(rec["obs"])
+            if self.value is not None:
+                self.value.obs_normalizer.update(rec["obs"])
+        if self.policy.obs_normalizer.enabled:
+            with torch.no_grad():
+                for rec in sampler.records:
+                    rec["mean"], rec["cov"] = self.policy.distribution(rec["obs"])
+                    rec["log_probs"] = gaussian_log_prob(rec["actions"], rec["mean"], rec["cov"], self.policy.diag)
+        a = self.cfg.algorithm
+        batch = mp3_batch(sampler, segments, num_episodes, self.value, a.gamma, a.gae_lambda)
+        if self.value is not None:
+            self.value.fit_target_scale(batch.returns)
+        return batch
+
+    def learn(self, sampler: SegmentSampler, segments, num_episodes: int) -> dict[str, float]:
+        """One MP3 update from a finished collection (``make_batch``); advances ``iteration``."""
+        batch = self.make_batch(sampler, segments, num_episodes)
+        metrics = policy_update(self.policy, self.value, self.optimizers, batch, self.cfg.algorithm,
+                                self.generator)
+        metrics["charts/samples"] = float(len(batch))
+        self.iteration += 1
+        return metrics
 
     # ---------------------------------------------------------------- loop
     def train_iteration(self) -> dict[str, float]:
         """One collect + update (+ evaluation when due); advances ``iteration``."""
         t0 = time.perf_counter()
-        batch, metrics = self.collect()
+        sampler, rollout, metrics = self.collect()
         t1 = time.perf_counter()
-        metrics.update(policy_update(self.policy, self.value, self.optimizers, batch, self.cfg.algorithm,
-                                     self.generator))
+        metrics.update(self.learn(sampler, rollout.segments, self.episodes_per_iteration))
         t2 = time.perf_counter()
-        self.iteration += 1
         t = self.cfg.trainer
         if (t.eval_every and self.iteration % t.eval_every == 0) or self.iteration == t.iterations:
             metrics.update(self.evaluate())

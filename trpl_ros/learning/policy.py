@@ -232,19 +232,58 @@ class GaussianPolicy(nn.Module):
 
 
 class ValueNetwork(nn.Module):
-    """V(s): an MLP with its own observation normalizer; returns values [*batch]."""
+    """V(s): an MLP with its own observation normalizer; returns values [*batch].
+
+    Parameters
+    ----------
+    obs_dim : int
+    hidden : sequence of int
+    activation : str
+    normalize_obs : bool
+    obs_clip : float
+    normalize_targets : bool
+        Predict in standardized units: V(s) = mu + sigma * f(s), where (mu, sigma) are set from
+        the value targets by ``fit_target_scale`` before each fit, and the head is rescaled so
+        that every prediction is unchanged by the new statistics (the output-preserving step of
+        PopArt, van Hasselt et al. 2016). Without it the network must reach the targets' scale
+        through its last layer: segment returns of about -200 leave a unit-gain head at lr 3e-4
+        explaining none of the variance after thousands of Adam steps.
+    """
 
     def __init__(self, obs_dim: int, hidden: Sequence[int] = (256, 256), activation: str = "tanh",
-                 normalize_obs: bool = True, obs_clip: float = 10.0):
+                 normalize_obs: bool = True, obs_clip: float = 10.0, normalize_targets: bool = False):
         super().__init__()
         self.obs_dim = obs_dim
         self.obs_normalizer = ObsNormalizer(obs_dim, obs_clip, enabled=normalize_obs)
         self.trunk, width = _mlp(obs_dim, hidden, activation)
         self.head = nn.Linear(width, 1)
         _orthogonal(self.head, 1.0)
+        self.normalize_targets = bool(normalize_targets)
+        if self.normalize_targets:
+            self.register_buffer("target_mean", torch.zeros((), dtype=torch.float64))
+            self.register_buffer("target_std", torch.ones((), dtype=torch.float64))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """Values [*batch] of raw observations ``obs`` [*batch, obs_dim]."""
         _check_last_dim("obs", obs, self.obs_dim, "observations")
-        return self.head(self.trunk(self.obs_normalizer(obs))).squeeze(-1)
+        out = self.head(self.trunk(self.obs_normalizer(obs))).squeeze(-1)
+        if self.normalize_targets:
+            out = out * self.target_std.to(out.dtype) + self.target_mean.to(out.dtype)
+        return out
 
+    @torch.no_grad()
+    def fit_target_scale(self, targets: torch.Tensor, min_std: float = 1e-3) -> None:
+        """Set (mu, sigma) to the mean and std of ``targets`` [n] (sigma >= ``min_std``) and
+        rescale the head so that V(s) stays the same for every s. No-op when disabled."""
+        if not self.normalize_targets or targets.numel() == 0:
+            return
+        t = targets.detach().to(torch.float64).reshape(-1)
+        if not torch.isfinite(t).all():
+            raise ValueError("targets: expected finite value targets, got NaN or inf")
+        mean, std = t.mean(), t.std(unbiased=False).clamp_min(min_std)
+        old_mean, old_std = self.target_mean.clone(), self.target_std.clone()
+        w, b = self.head.weight, self.head.bias
+        w.copy_((w.double() * old_std / std).to(w.dtype))
+        b.copy_(((b.double() * old_std + old_mean - mean) / std).to(b.dtype))
+        self.target_mean.copy_(mean)
+        self.target_std.copy_(std)

@@ -59,6 +59,12 @@ DEFAULTS = {
     "seed": -1,               # -1 = the config's seed
     "iterations": 0,          # 0 = the config's trainer.iterations
     "on_done": "exit",        # exit | stay (keep serving the last policy on learner/policy)
+    # on_done: exit blocks until the final policy and metrics are acknowledged by every matched
+    # reader, and until learner/policy has matched at least exit_min_readers readers (the
+    # consumers you started: DDS discovery can take seconds, and a reader that has not been
+    # discovered yet is not matched); at most exit_delivery_timeout_s, then one warning line.
+    "exit_min_readers": 0,
+    "exit_delivery_timeout_s": 10.0,
     "executor": "single",
 }
 
@@ -202,12 +208,33 @@ class LearnerNode(Node):
         self.get_logger().info(f"training done at iteration {t.iteration}; checkpoint "
                                f"{t.out_dir / 'checkpoints' / 'latest.safetensors'}")
         if self.p["on_done"] == "exit":
-            # Exiting right after the last publish can lose the final policy and metrics
-            # (reliable delivery still in flight): wait for the readers' acks, at most 2 s each.
-            for pub in (self.pub_policy, self.pub_metrics):
-                if pub.get_subscription_count() > 0:
-                    pub.wait_for_all_acked(Duration(seconds=2.0))
+            self._deliver_before_exit()
             raise SystemExit(0)
+
+    def _deliver_before_exit(self) -> None:
+        """Block until the last publishes are delivered: learner/policy has matched at least
+        ``exit_min_readers`` readers, and every matched reader of learner/policy and
+        learner/metrics has acknowledged everything (reliable QoS; a transient_local reader that
+        matches after the publish gets the last sample from the writer's history and acks it, and
+        one that matches during the wait is waited for too). Once the process is gone its
+        transient_local history is gone with it, so this is the last chance to deliver. At most
+        ``exit_delivery_timeout_s`` in all; if that passes, one warning line and exit anyway."""
+        timeout_s = float(self.p["exit_delivery_timeout_s"])
+        want = int(self.p["exit_min_readers"])
+        deadline = time.monotonic() + timeout_s
+        # Matching is discovery (DDS threads), not a callback of this executor: poll the count.
+        while self.pub_policy.get_subscription_count() < want and time.monotonic() < deadline:
+            time.sleep(0.01)
+        missing = []
+        matched = self.pub_policy.get_subscription_count()
+        if matched < want:
+            missing.append(f"learner/policy matched {matched} of exit_min_readers {want} readers")
+        for name, pub in (("learner/policy", self.pub_policy), ("learner/metrics", self.pub_metrics)):
+            left = max(0.0, deadline - time.monotonic())
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                missing.append(f"{name} not acknowledged by all {pub.get_subscription_count()} matched readers")
+        if missing:
+            self.get_logger().warning(f"exiting after {timeout_s:g} s without full delivery: {'; '.join(missing)}")
 
     # ---- local rollouts ------------------------------------------------------------------
 
