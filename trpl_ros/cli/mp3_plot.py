@@ -40,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     m = skill.meta
     config = RolloutConfig(task=m["task"], task_overrides=m["task_overrides"], replan_every=m["replan_every"],
                            condition_on_desired=m["condition_on_desired"],
+                           observe_desired=bool(m.get("observe_desired", False)),
                            observation="context" if m["use_context"] else "full")
     calls = []
 

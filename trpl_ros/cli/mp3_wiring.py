@@ -20,7 +20,7 @@ from trpl_ros.learning.mp3_config import MP3ExperimentConfig
 from trpl_ros.learning.mp3_skill import Skill
 from trpl_ros.learning.mp3_trainer import MP3Trainer, evaluate_mean_weights
 from trpl_ros.sim import robot
-from trpl_ros.sim.planning import plan_segment, segment_length
+from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
 from trpl_ros.sim.rollout import RolloutConfig, RolloutPool
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import make_task
@@ -30,7 +30,8 @@ def rollout_config(cfg: MP3ExperimentConfig) -> RolloutConfig:
     """The ``RolloutConfig`` an MP3 experiment's ``task`` section describes."""
     t = cfg.task
     return RolloutConfig(task=t.name, task_overrides=dict(t.overrides), replan_every=t.replan_every,
-                         condition_on_desired=t.condition_on_desired, observation=t.observation,
+                         condition_on_desired=t.condition_on_desired, observe_desired=t.observe_desired,
+                         observation=t.observation,
                          invalid_trajectory=t.invalid_trajectory)
 
 
@@ -98,9 +99,11 @@ def record_episodes(config: RolloutConfig, policy: Callable, mp, num_episodes: i
     k = 0
     while k < T and running.any():
         active = np.flatnonzero(running)
-        weights = np.asarray(policy(obs[active]), dtype=float)
-        steps = segment_length(k, config.replan_every, T)
         q_b, qd_b = last_des if config.condition_on_desired else (q[:, k], qd[:, k])
+        x = observation_with_desired(obs[active], q_b[active], qd_b[active],
+                                     config.observe_desired and not use_context)
+        weights = np.asarray(policy(x), dtype=float)
+        steps = segment_length(k, config.replan_every, T)
         segment = plan_segment(mp, weights, k, q_b[active], qd_b[active], task, steps, config.mp_dt_s)
         for row, i in enumerate(active):
             sim = sims[i]

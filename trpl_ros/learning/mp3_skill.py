@@ -158,13 +158,15 @@ class Skill:
 
 def skill_meta(task: str, task_overrides: dict, horizon: int, control_dt_s: float, replan_every: Optional[int],
                condition_on_desired: bool, use_context: bool, append_phase: bool, mp_cfg: MPConfig,
-               policy: GaussianPolicy, policy_cfg) -> dict:
-    """The JSON-serializable description the planner node rebuilds a skill from."""
+               policy: GaussianPolicy, policy_cfg, observe_desired: bool = False) -> dict:
+    """The JSON-serializable description the planner node rebuilds a skill from
+    (``observe_desired``: the policy input carries the conditioning state q_b, qd_b)."""
     return {
         "format": SKILL_FORMAT, "task": task, "task_overrides": dict(task_overrides), "horizon": int(horizon),
         "control_dt_s": float(control_dt_s), "replan_every": replan_every,
         "condition_on_desired": bool(condition_on_desired), "use_context": bool(use_context),
-        "append_phase": bool(append_phase), "mp": dataclasses.asdict(mp_cfg),
+        "append_phase": bool(append_phase), "observe_desired": bool(observe_desired),
+        "mp": dataclasses.asdict(mp_cfg),
         "policy": {"obs_dim": policy.obs_dim, "act_dim": policy.act_dim, **dataclasses.asdict(policy_cfg)},
     }
 

@@ -35,7 +35,7 @@ from trpl_ros.learning.mp3_skill import load_skill
 from trpl_ros.nodes import common, convert
 from trpl_ros.nodes.contract import joint_names
 from trpl_ros.nodes.episode_record import encode_episode
-from trpl_ros.sim.planning import plan_segment, segment_length
+from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
 from trpl_ros.sim.tasks import make_task
 
 DEFAULTS = {
@@ -226,14 +226,15 @@ class PlannerNode(Node):
         t0 = time.perf_counter()
         m = self.skill.meta
         _, full, context = ep["obs"][k]
-        x = (context if m["use_context"] else full)[None]
-        weights = ep["sampler"](x)
-        steps = segment_length(k, m["replan_every"], m["horizon"])
         _, q, qd = ep["states"][k]
         if m["condition_on_desired"] and ep["last_des"] is not None:
             q_b, qd_b = ep["last_des"]
         else:
             q_b, qd_b = q, qd
+        x = (context if m["use_context"] else
+             observation_with_desired(full, q_b, qd_b, bool(m.get("observe_desired", False))))[None]
+        weights = ep["sampler"](x)
+        steps = segment_length(k, m["replan_every"], m["horizon"])
         seg = plan_segment(self.skill.mp, weights, k, q_b[None], qd_b[None], self.task, steps)
         self.pub_traj.publish(convert.make_trajectory(seg.times_ns, seg.positions[0], seg.velocities[0],
                                                       self.episode, self.names))

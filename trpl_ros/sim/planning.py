@@ -75,6 +75,18 @@ def knot_times_ns(step_k: int, num_steps: int, control_dt_ns: int, mp_dt_ns: int
     return start + mp_dt_ns * np.arange(num_steps * per_step + 1, dtype=np.int64)
 
 
+def observation_with_desired(obs, q_b, qd_b, observe_desired: bool) -> np.ndarray:
+    """The observation a replanning policy gets at t_k: ``obs`` [A, obs_dim], followed by the
+    state the segment will be conditioned on, q_b [A, 7] (rad) and qd_b [A, 7] (rad/s), when
+    ``observe_desired``. A relative ProDMP goal is q_b + goal_scale * w_g, so without q_b the
+    policy cannot tell where its output puts the attractor: under the soft 50 Hz gains the
+    measured state lags the desired one by 0.1-0.2 rad RMS at the replanning instants."""
+    obs = np.asarray(obs, dtype=np.float64)
+    if not observe_desired:
+        return obs
+    return np.concatenate([obs, np.asarray(q_b, dtype=np.float64), np.asarray(qd_b, dtype=np.float64)], axis=-1)
+
+
 def plan_segment(
     mp,
     weights,

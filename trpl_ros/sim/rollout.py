@@ -30,7 +30,7 @@ import numpy as np
 
 from trpl_ros.control import GAINS_100HZ, GAINS_THESIS_50HZ, PDGains
 from trpl_ros.sim import timing
-from trpl_ros.sim.planning import plan_segment, segment_length
+from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
 from trpl_ros.sim.rollout_worker import EpisodeWorker, serve
 from trpl_ros.sim.tasks import make_task
 from trpl_ros.sim.tasks.rewards import trajectory_limit_violation
@@ -51,6 +51,9 @@ class RolloutConfig:
     """Control steps between replanning instants; None = the horizon (MP3-BB)."""
     condition_on_desired: bool = True
     """Start each segment from the last desired state (thesis) instead of the measured one."""
+    observe_desired: bool = False
+    """Append the state each segment is conditioned on (q_b, qd_b: 14 values) to the full
+    observation the replanning policy gets (``planning.observation_with_desired``)."""
     observation: str = "auto"
     """Policy input: "context" (the context observation), "full", or "auto" = context for
     MP3-BB, full when replanning."""
@@ -284,14 +287,15 @@ class RolloutPool:
         k = 0
         while k < task.horizon and not done.all():
             active = np.flatnonzero(~done)
-            seg_obs = obs[active].copy()
+            q_b, qd_b = (q_des, qd_des) if config.condition_on_desired else (q_meas, qd_meas)
+            seg_obs = observation_with_desired(obs[active], q_b[active], qd_b[active],
+                                               config.observe_desired and not use_context)
             weights = np.asarray(_to_numpy(policy(seg_obs)), dtype=float)
             if weights.shape != (active.size, mp.num_params):
                 raise ValueError(
                     f"policy: expected weights of shape [{active.size}, {mp.num_params}], got {list(weights.shape)}"
                 )
             steps = segment_length(k, config.replan_every, task.horizon)
-            q_b, qd_b = (q_des, qd_des) if config.condition_on_desired else (q_meas, qd_meas)
             segment = plan_segment(mp, weights, k, q_b[active], qd_b[active], task, steps, config.mp_dt_s)
             seg_returns = np.zeros(active.size)
             seg_done = np.zeros(active.size, bool)
