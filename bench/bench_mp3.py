@@ -96,13 +96,19 @@ def _evals(metrics: dict) -> dict:
 
 
 def train_job(figure: str, method: str, seed: int, budget: int, out: Path, eval_every: int,
-              previous: dict | None = None) -> dict:
+              previous: dict | None = None, overrides: list[str] = (), label: str | None = None,
+              checkpoint: Path | None = None, on_progress=None) -> dict:
     """Train one run until ``budget`` env steps; final evaluation + the curve of periodic ones.
 
-    The run's final state is saved to ``out/final.safetensors``; with ``previous`` (an earlier
-    result of the same job) training continues from that checkpoint and the curves are joined.
+    The run's state is saved to ``checkpoint`` (default ``out/final.safetensors``) at every
+    curve evaluation and at the end, and ``on_progress(result)`` receives the partial result
+    (``"complete": false``) each time, so a job cut off by the end of a session continues with
+    ``--extend`` from its last evaluation. With ``previous`` (an earlier result of the same job)
+    training continues from that checkpoint and the curves are joined. ``overrides`` are extra
+    ``key=value`` config settings (an ablation variant, stored in the result as ``label``).
     """
     kind, config, extra = JOBS[figure][method]
+    checkpoint = Path(checkpoint or Path(out) / "final.safetensors")
     if previous is not None:
         path = Path(previous.get("checkpoint", ""))
         if not path.is_file():
@@ -110,29 +116,45 @@ def train_job(figure: str, method: str, seed: int, budget: int, out: Path, eval_
         edit = lambda data: apply_overrides(data, [f"trainer.eval_every={eval_every}"])  # noqa: E731
         trainer = (resume_trainer(path, edit, default_callbacks=False) if kind == "mp3" else
                    Trainer.from_checkpoint(path, config_edit=edit, default_callbacks=False))
+        overrides = previous.get("overrides", list(overrides))
     else:
-        overrides = COMMON + [f"seed={seed}", f"trainer.out_dir={out}", f"trainer.eval_every={eval_every}", *extra]
+        cfg_overrides = COMMON + [f"seed={seed}", f"trainer.out_dir={out}", f"trainer.eval_every={eval_every}",
+                                  *extra, *overrides]
         if kind == "mp3":
-            trainer = build_trainer(load_mp3_config(CFG / config, overrides + ["task.num_workers=1"]),
+            trainer = build_trainer(load_mp3_config(CFG / config, cfg_overrides + ["task.num_workers=1"]),
                                     default_callbacks=False)
         else:
-            trainer = Trainer(load_config(CFG / config, overrides + [f"env.id={kind}"]), default_callbacks=False)
+            trainer = Trainer(load_config(CFG / config, cfg_overrides + [f"env.id={kind}"]), default_callbacks=False)
     t0 = time.perf_counter()
+    wall0 = float((previous or {}).get("wall_s", 0.0))
     curve = [c for c in (previous or {}).get("curve", [])[:-1]]  # its last point is the final evaluation
+    base = {"figure": figure, "method": label or method, "job_method": method, "overrides": list(overrides),
+            "seed": seed}
+
+    def result(final: dict, complete: bool) -> dict:
+        return {**base, "env_steps": trainer.env_steps, "wall_s": time.perf_counter() - t0 + wall0,
+                "final": final, "curve": curve, "checkpoint": str(checkpoint), "complete": complete}
+
     try:
         while trainer.env_steps < budget:
             metrics = trainer.train_iteration()
             if "eval/success_rate" in metrics:
                 curve.append({"env_steps": trainer.env_steps, **_evals(metrics)})
-                print(json.dumps({"job": f"{figure}/{method}/s{seed}", **curve[-1]}), file=sys.stderr, flush=True)
+                print(json.dumps({"job": f"{figure}/{label or method}/s{seed}", **curve[-1]}), file=sys.stderr,
+                      flush=True)
+                if on_progress is not None:
+                    checkpoint.parent.mkdir(parents=True, exist_ok=True)
+                    trainer.save(checkpoint)
+                    curve.append(curve[-1])  # the partial result's "final" point, dropped by --extend
+                    on_progress(result(_evals(metrics), False))
+                    curve.pop()
         final = _evals(trainer.evaluate())
-        checkpoint = trainer.save(Path(out) / "final.safetensors")
+        checkpoint.parent.mkdir(parents=True, exist_ok=True)
+        trainer.save(checkpoint)
     finally:
         trainer.close()
     curve.append({"env_steps": trainer.env_steps, **final})
-    wall = time.perf_counter() - t0 + float((previous or {}).get("wall_s", 0.0))
-    return {"figure": figure, "method": method, "seed": seed, "env_steps": trainer.env_steps,
-            "wall_s": wall, "final": final, "curve": curve, "checkpoint": str(checkpoint)}
+    return result(final, True)
 
 
 def import_job(figure: str, method: str, seed: int, run_dir: Path) -> dict:
@@ -257,6 +279,10 @@ def main() -> int:
     run_p.add_argument("--existing", type=Path, default=None, help="import this run dir instead of training")
     run_p.add_argument("--extend", action="store_true",
                        help="continue the stored job from its final checkpoint up to --steps")
+    run_p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                       help="config override of an ablation variant (repeatable; needs --variant)")
+    run_p.add_argument("--variant", default=None,
+                       help="name of the variant: stored as <method>-<variant>_s<seed>.json")
     all_p = sub.add_parser("all", help="every method and seed of a figure, then summarize")
     all_p.add_argument("figure", choices=list(JOBS))
     all_p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -284,17 +310,25 @@ def main() -> int:
         if args.cmd == "run" and args.method not in JOBS[args.figure]:
             ap.error(f"method: {args.figure} has {sorted(JOBS[args.figure])}, not {args.method!r}")
         seeds = [args.seed] if args.cmd == "run" else args.seeds
+        variant = getattr(args, "variant", None)
+        overrides = getattr(args, "overrides", [])
+        if overrides and not variant:
+            ap.error("--set: name the variant with --variant (its results must not pass for the table config)")
         for method in methods:
+            label = f"{method}-{variant}" if variant else method
             for seed in seeds:
-                dest = args.out / args.figure / f"{method}_s{seed}.json"
+                dest = args.out / args.figure / f"{label}_s{seed}.json"
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 if args.cmd == "run" and args.existing:
                     result = import_job(args.figure, method, seed, args.existing)
                 else:
                     previous = json.loads(dest.read_text()) if args.cmd == "run" and args.extend else None
+                    write = lambda r, dest=dest: dest.write_text(json.dumps(r, indent=1))  # noqa: E731
                     result = train_job(args.figure, method, seed, budget or int(DEFAULT_STEPS[args.figure]),
-                                       Path("/tmp/bench_mp3_runs") / args.figure / f"{method}_s{seed}",
-                                       args.eval_every, previous)
+                                       Path("/tmp/bench_mp3_runs") / args.figure / f"{label}_s{seed}",
+                                       args.eval_every, previous, overrides, label,
+                                       args.out / args.figure / "checkpoints" / f"{label}_s{seed}.safetensors",
+                                       write)
                 dest.write_text(json.dumps(result, indent=1))
                 print(json.dumps({"job": dest.name, "env_steps": result["env_steps"], **result["final"]}),
                       file=sys.stderr, flush=True)
