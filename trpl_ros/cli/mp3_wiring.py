@@ -31,6 +31,7 @@ def rollout_config(cfg: MP3ExperimentConfig) -> RolloutConfig:
     t = cfg.task
     return RolloutConfig(task=t.name, task_overrides=dict(t.overrides), replan_every=t.replan_every,
                          condition_on_desired=t.condition_on_desired, observe_desired=t.observe_desired,
+                         track_ahead=t.track_ahead,
                          observation=t.observation,
                          invalid_trajectory=t.invalid_trajectory)
 
@@ -112,7 +113,7 @@ def record_episodes(config: RolloutConfig, policy: Callable, mp, num_episodes: i
             sampler = segment.sampler(row)
             for j in range(k, k + steps):
                 qm, qdm = sim.state()
-                q_des[i, j], qd_des[i, j] = sampler.sample(task.step_time_s(j))
+                q_des[i, j], qd_des[i, j] = sampler.sample(task.step_time_s(j + int(config.track_ahead)))
                 out = sim.step(controller.torque(qm, qdm, q_des[i, j], qd_des[i, j]))
                 returns[i] += out.reward
                 tau[i, j] = out.info["tau_policy"]

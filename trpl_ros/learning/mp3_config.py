@@ -39,6 +39,9 @@ class MP3TaskConfig:
     """Condition each ProDMP segment on the last desired state (thesis) instead of the measured one."""
     observation: str = "auto"
     """Policy input: auto (context for MP3-BB, full state when replanning) | context | full."""
+    track_ahead: bool = False
+    """Control step j tracks the planned segment at t_{j+1} instead of t_j (in-process rollouts
+    only; an ablation of the one-step lag, docs/mp3.md)."""
     observe_desired: bool = False
     """With the full observation, append the state each segment is conditioned on (q_b, qd_b;
     14 values): the policy's relative goal is q_b + goal_scale * w_g, so it needs q_b."""

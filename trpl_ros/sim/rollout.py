@@ -51,6 +51,11 @@ class RolloutConfig:
     """Control steps between replanning instants; None = the horizon (MP3-BB)."""
     condition_on_desired: bool = True
     """Start each segment from the last desired state (thesis) instead of the measured one."""
+    track_ahead: bool = False
+    """Track the desired state of the *end* of each control period: at step j the controller
+    gets the segment at t_{j+1} (the thesis defines the desired trajectory on t+1..t+k) instead
+    of t_j, so the first step of a segment already follows the new weights. In-process
+    rollouts only (the nodes track t_j)."""
     observe_desired: bool = False
     """Append the state each segment is conditioned on (q_b, qd_b: 14 values) to the full
     observation the replanning policy gets (``planning.observation_with_desired``)."""
@@ -323,7 +328,7 @@ class RolloutPool:
                 result = _merge(self._call([
                     (w, "run_segment", (episodes[pos].tolist(), k, steps, segment.times_s,
                                         segment.positions[rows[pos]], segment.velocities[rows[pos]],
-                                        not use_context))
+                                        not use_context, int(config.track_ahead)))
                     for w, pos in blocks
                 ]), blocks, episodes.size)
                 seg_returns[rows] = result["returns"]

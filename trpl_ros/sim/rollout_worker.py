@@ -91,7 +91,7 @@ class EpisodeWorker:
         return {name: np.array(values) for name, values in out.items()}
 
     def run_segment(self, slots, step_start: int, num_steps: int, times_s, positions, velocities,
-                    with_obs: bool = True) -> dict:
+                    with_obs: bool = True, lookahead_steps: int = 0) -> dict:
         """Run each episode of ``slots`` [A] through one planned segment.
 
         Parameters
@@ -103,6 +103,8 @@ class EpisodeWorker:
         positions, velocities : array, shape [A, n_knots, 7]
         with_obs : bool
             Whether to return the full observations (MP3-BB's policy never sees them).
+        lookahead_steps : int
+            0: control step k tracks the segment at t_k; 1: at t_{k+1} (``RolloutConfig.track_ahead``).
 
         Returns
         -------
@@ -122,7 +124,7 @@ class EpisodeWorker:
         }
         obs, qs, qds = [], [], []
         task, controller = self.task, self.controller
-        sample_times = [task.step_time_s(k) for k in range(step_start, step_start + num_steps)]
+        sample_times = [task.step_time_s(k + int(lookahead_steps)) for k in range(step_start, step_start + num_steps)]
         try:
             # All episodes in one vectorized pass; elementwise the floats of each episode's
             # sampler.sample_many, which is sample(t_k)'s formula (the nodes' path).
