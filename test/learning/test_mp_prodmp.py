@@ -313,9 +313,144 @@ def test_bad_input_raises_value_error_naming_the_argument(override, message):
     (dict(tau=0.0), "tau: expected a finite value > 0"),
     (dict(max_time=1.0), "max_time: expected a finite time >= tau"),
     (dict(alpha=100.0, dtype=torch.float32), "overflows torch.float32"),
+    (dict(scale_horizon=0.0), "scale_horizon: expected a finite value > 0"),
+    (dict(alpha=300.0, auto_scale_basis=True, scale_horizon=6.0), "scale_horizon: alpha \\* scale_horizon / 2"),
 ])
 def test_bad_construction_raises_value_error(kwargs, message):
     args = dict(num_dof=2, num_basis=3, tau=2.0)
     args.update(kwargs)
     with pytest.raises(ValueError, match=message):
         ProDMP(**args)
+
+
+# --- scale_horizon: the auto-scale window [0, L tau] (L = 1 default, 5 = MP_PyTorch 0.1.3) ---
+
+BOX = dict(tau=2.0, alpha=10.0, alpha_phase=3.0, basis_bandwidth_factor=3.0, num_basis=4, dt=0.02)
+
+
+def ode_column_maxima(tau, alpha, alpha_phase, basis_bandwidth_factor, num_basis, horizon, dt=5e-4):
+    """max over [0, horizon * tau] of each weight column, from RK4 of the DMP ODE (B.1).
+
+    Column i is the zero-state response to w = e_i, g = 0 (B.6). The grid maximum is refined by
+    the parabola through it and its neighbours (error O(dt^3), far below the tolerances)."""
+    zeros = np.zeros(num_basis)
+    _, ys, _ = rk4_dmp(zeros, zeros, np.eye(num_basis), zeros, 0.0, horizon * tau, tau, alpha,
+                       alpha_phase, basis_bandwidth_factor, dt=dt)
+    peaks = []
+    for column in ys.T:
+        j = int(np.argmax(column))
+        if 0 < j < len(column) - 1:
+            left, mid, right = column[j - 1], column[j], column[j + 1]
+            peaks.append(mid + (right - left) ** 2 / (8.0 * (2.0 * mid - left - right)))
+        else:
+            peaks.append(column[j])
+    return np.array(peaks)
+
+
+def goal_column_maximum(alpha, horizon):
+    # Goal column 1 - (1 + k t) e^{-k t} (B.9), increasing: its maximum is at t = L tau, k t = alpha L / 2.
+    return 1.0 - (1.0 + 0.5 * alpha * horizon) * math.exp(-0.5 * alpha * horizon)
+
+
+@pytest.mark.parametrize("case, horizon", [
+    (BOX, 1.0), (BOX, 5.0), (BOX, 6.0),
+    (dict(tau=1.0, alpha=25.0, alpha_phase=2.0, basis_bandwidth_factor=2.0, num_basis=5, dt=0.01), 2.5),
+])
+def test_scale_horizon_normalizes_to_the_maxima_of_the_ode_response(case, horizon):
+    case = dict(case)
+    dt = case.pop("dt")
+    mp = ProDMP(2, weights_scale=0.3, goal_scale=0.7, auto_scale_basis=True, dt=dt,
+                scale_horizon=horizon, **case)
+    expected = ode_column_maxima(horizon=horizon, **case)
+    # RK4 (k dt)^4 <= 4e-8 relative and the parabola error are far below 1e-6.
+    np.testing.assert_allclose(0.3 / mp.weight_column_scale.numpy(), expected, rtol=1e-6, atol=0.0)
+    assert mp.goal_column_scale == pytest.approx(0.7 / goal_column_maximum(case["alpha"], horizon), rel=1e-12)
+
+
+def test_scaled_basis_peaks_at_its_scale_over_the_whole_window():
+    mp = ProDMP(7, weights_scale=0.3, goal_scale=0.3, auto_scale_basis=True, scale_horizon=5.0,
+                max_time=10.0, **BOX)
+    pos_basis, _ = mp.basis(torch.linspace(0.0, 10.0, 200_001, dtype=F64))
+    peaks = pos_basis.abs().max(dim=0).values
+    torch.testing.assert_close(peaks, torch.full((5,), 0.3, dtype=F64), rtol=1e-8, atol=0.0)
+
+
+@pytest.mark.parametrize("kwargs", [
+    dict(num_dof=7, num_basis=4, tau=2.0, alpha=10.0, alpha_phase=3.0, basis_bandwidth_factor=3.0,
+         weights_scale=0.3, goal_scale=0.3, auto_scale_basis=True, dt=0.01),
+    dict(num_dof=2, num_basis=3, tau=1.0, alpha=12.0, alpha_phase=2.0, auto_scale_basis=True,
+         weights_scale=0.5, dt=0.017, max_time=3.0),
+    dict(num_dof=3, num_basis=4, tau=2.0),
+])
+def test_scale_horizon_one_is_the_default_bit_for_bit(kwargs):
+    default, explicit = ProDMP(**kwargs), ProDMP(**kwargs, scale_horizon=1.0)
+    assert torch.equal(default._coefficients, explicit._coefficients)
+    assert torch.equal(default.weight_column_scale, explicit.weight_column_scale)
+    assert default.goal_column_scale == explicit.goal_column_scale
+
+
+def test_scale_horizon_one_keeps_the_numbers_from_before_the_option():
+    # Column scales of the box-pushing primitive printed by the code before scale_horizon existed.
+    mp = box_pushing_mp()
+    before = torch.tensor([28.300534329086204, 47.21640721262255, 164.91537859526053, 361.07060353635137],
+                          dtype=F64)
+    torch.testing.assert_close(mp.weight_column_scale, before, rtol=1e-14, atol=0.0)
+    assert mp.goal_column_scale == pytest.approx(0.3126392814494306, rel=1e-14)
+
+
+def test_mp_pytorch_horizon_changes_only_the_last_weight_column_and_the_goal_on_box_pushing():
+    short, long = (ProDMP(7, auto_scale_basis=True, scale_horizon=h, **BOX) for h in (1.0, 5.0))
+    ratio = (short.weight_column_scale / long.weight_column_scale).numpy()
+    # Columns 1-3 peak before tau and decay after it: same maxima. Column 4 (centre at tau) keeps
+    # rising to its peak at ~1.25 tau, 1.380 times its value at tau; the goal column rises from
+    # 1 - 6 e^{-5} = 0.9596 at tau to ~1 at 5 tau (factor 1.0421).
+    np.testing.assert_allclose(ratio[:3], 1.0, rtol=1e-12, atol=0.0)
+    assert ratio[3] == pytest.approx(1.37998, abs=1e-5)
+    goal_ratio = short.goal_column_scale / long.goal_column_scale
+    assert goal_ratio == pytest.approx(1.0 / 0.9595723, rel=1e-7)
+    # On trajectories: parameters on columns 1-3 only give the same motion; the last weight and
+    # the goal are rescaled by exactly those factors.
+    times = torch.linspace(0.0, 2.0, 101, dtype=F64)
+    zero = torch.zeros(7, dtype=F64)
+    gen = torch.Generator().manual_seed(3)
+    params = torch.randn(7, 5, dtype=F64, generator=gen)
+    for keep, factor in (([0, 1, 2], 1.0), ([3], ratio[3]), ([4], goal_ratio)):
+        masked = torch.zeros_like(params)
+        masked[:, keep] = params[:, keep]
+        pos_short = short.trajectory(masked.flatten(), times, 0.0, zero, zero)[0]
+        pos_long = long.trajectory(masked.flatten(), times, 0.0, zero, zero)[0]
+        torch.testing.assert_close(pos_short, factor * pos_long, rtol=1e-10, atol=1e-13)
+
+
+def mp_pytorch_013_column_maxima(tau, alpha, alpha_phase, basis_bandwidth_factor, num_basis, dt, horizon=5):
+    """The scale MP_PyTorch 0.1.3 divides by, re-derived from its documented procedure: basis in
+    scaled time s = t / tau on a grid of step dt / tau over its pre-compute range [0, 5], the
+    integrals (B.8) by cumulative trapezoid, each column's (signed) maximum on that grid."""
+    steps = horizon * round(tau / dt)
+    s = np.linspace(0.0, horizon, steps + 1)
+    x = np.exp(-alpha_phase * s)
+    centres = np.exp(-alpha_phase * np.linspace(0.0, 1.0, num_basis))
+    spacing = np.diff(centres)
+    h = basis_bandwidth_factor / np.append(spacing, spacing[-1]) ** 2
+    phi = np.exp(-0.5 * h * (x[:, None] - centres) ** 2)
+    forcing = x[:, None] * phi / phi.sum(axis=1, keepdims=True)
+    growth = np.exp(0.5 * alpha * s)[:, None]
+
+    def cumulative_trapezoid(f):
+        return np.concatenate([np.zeros((1, f.shape[1])), np.cumsum(0.5 * (f[1:] + f[:-1]) * (s[1] - s[0]), 0)])
+
+    p1 = cumulative_trapezoid(s[:, None] * growth * forcing)
+    p2 = cumulative_trapezoid(growth * forcing)
+    y1 = np.exp(-0.5 * alpha * s)[:, None]
+    return (p2 * s[:, None] * y1 - p1 * y1).max(axis=0)
+
+
+def test_horizon_five_reproduces_mp_pytorch_013_up_to_its_trapezoid_error():
+    case = dict(BOX)
+    ours = {h: ProDMP(7, auto_scale_basis=True, scale_horizon=h, **case).weight_column_scale.numpy()
+            for h in (1.0, 5.0)}
+    theirs = mp_pytorch_013_column_maxima(**case)
+    # Their trapezoid on the 20 ms grid is O(dt^2): measured 0.8e-4 .. 2.8e-4 relative here.
+    np.testing.assert_allclose(1.0 / ours[5.0], theirs, rtol=5e-4, atol=0.0)
+    # The [0, tau] window misses their last column by 38 %.
+    assert theirs[3] * ours[1.0][3] == pytest.approx(1.38, abs=0.01)

@@ -20,9 +20,11 @@ Conventions chosen here (docs/mp.md has the full list):
 - Two exact forms of the initial condition (B.11): one t_b for the whole batch folds it into the
   basis (``state_response``, one GEMM); per-element t_b solves c1, c2 per element
   (``initial_condition_coefficients``).
-- auto_scale_basis divides each position-basis column by its maximum |value| over [0, tau]; then
-  weights_scale / goal_scale multiply them. Both are folded into the tabulated basis, so params
-  are the policy's raw outputs and the attractor is g_attr = goal_scale * g / max(goal column).
+- auto_scale_basis divides each position-basis column by its maximum |value| over
+  [0, scale_horizon * tau] (default scale_horizon = 1: [0, tau]; 5 is MP_PyTorch 0.1.3's
+  pre-compute range, 6 that of 0.1.4); then weights_scale / goal_scale multiply them. Both are
+  folded into the tabulated basis, so params are the policy's raw outputs and the attractor is
+  g_attr = goal_scale * g / max(goal column).
 """
 
 from __future__ import annotations
@@ -197,7 +199,12 @@ class ProDMP:
     weights_scale, goal_scale : float
         Multiply the weight / goal columns of the basis (after auto scaling).
     auto_scale_basis : bool
-        Divide each position-basis column by its maximum |value| over [0, tau].
+        Divide each position-basis column by its maximum |value| over [0, scale_horizon * tau].
+    scale_horizon : float
+        End of the auto-scale window in units of tau (default 1: [0, tau]). MP_PyTorch takes the
+        maximum over its whole pre-compute range: 5 reproduces its 0.1.3 scaling, 6 that of 0.1.4.
+        The end is rounded to the nearest grid node (exact for integers). Ignored without
+        auto_scale_basis.
     dt : float
         Control period in s; the basis is tabulated with spacing tau / ceil(16 tau / dt).
     dtype, device
@@ -221,13 +228,15 @@ class ProDMP:
         dtype: torch.dtype = torch.float64,
         device: torch.device | str = "cpu",
         max_time: float | None = None,
+        scale_horizon: float = 1.0,
     ) -> None:
         if int(num_dof) != num_dof or num_dof < 1:
             raise ValueError(f"num_dof: expected an integer >= 1, got {num_dof}")
         if int(num_basis) != num_basis or num_basis < 0:
             raise ValueError(f"num_basis: expected an integer >= 0, got {num_basis}")
         for name, value in (("tau", tau), ("alpha", alpha), ("alpha_phase", alpha_phase),
-                            ("basis_bandwidth_factor", basis_bandwidth_factor), ("dt", dt)):
+                            ("basis_bandwidth_factor", basis_bandwidth_factor), ("dt", dt),
+                            ("scale_horizon", scale_horizon)):
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name}: expected a finite value > 0, got {value}")
         max_time = 2.0 * tau if max_time is None else float(max_time)
@@ -242,6 +251,11 @@ class ProDMP:
                 f"alpha * max_time / (2 tau) = {growth_exponent:g}: exp of it overflows {dtype}; "
                 f"lower alpha or max_time, or use torch.float64"
             )
+        # The basis is tabulated in float64 up to the scale window too: exp(k t) up to k L tau.
+        scale_exponent = alpha * scale_horizon / 2.0
+        if auto_scale_basis and scale_exponent > 0.9 * math.log(torch.finfo(torch.float64).max):
+            raise ValueError(f"scale_horizon: alpha * scale_horizon / 2 = {scale_exponent:g} overflows "
+                             f"the float64 tabulation; lower scale_horizon")
 
         self.num_dof = int(num_dof)
         self.num_basis = int(num_basis)
@@ -249,24 +263,30 @@ class ProDMP:
         self.alpha = float(alpha)
         self.alpha_phase = float(alpha_phase)
         self.max_time = max_time
+        self.scale_horizon = float(scale_horizon)
         self.dtype = dtype
         self.device = torch.device(device)
         self._k = self.alpha / (2.0 * self.tau)
 
-        # tau is a node, so the auto-scale maximum over [0, tau] uses exactly the nodes up to it.
+        # tau is a node, so the auto-scale maximum over [0, L tau] (L = scale_horizon) uses
+        # exactly the nodes up to it when L is an integer; otherwise L tau rounds to a node.
         nodes_per_tau = math.ceil(GRID_POINTS_PER_DT * self.tau / dt)
         self.spacing_s = self.tau / nodes_per_tau
         num_nodes = math.ceil(max_time / self.spacing_s - 1e-9) + 1
+        last_scale_node = max(1, round(self.scale_horizon * nodes_per_tau)) if auto_scale_basis else 0
         position, velocity, acceleration = tabulate_weight_basis(
             self.num_basis, self.tau, self.alpha, self.alpha_phase,
-            basis_bandwidth_factor, self.spacing_s, num_nodes,
+            basis_bandwidth_factor, self.spacing_s, max(num_nodes, last_scale_node + 1),
         )
         weight_scale = torch.full((self.num_basis,), float(weights_scale), dtype=torch.float64)
         goal_scale_total = float(goal_scale)
         if auto_scale_basis:
-            weight_scale = weight_scale / _column_maxima(position, velocity, acceleration, nodes_per_tau)
-            # The goal column rises monotonically (its derivative k^2 t e^{-kt} > 0): max at tau.
-            goal_scale_total /= float(goal_basis(torch.tensor(self.tau, dtype=torch.float64), self._k)[0])
+            weight_scale = weight_scale / _column_maxima(position, velocity, acceleration, last_scale_node)
+            # The goal column rises monotonically (its derivative k^2 t e^{-kt} > 0): max at L tau.
+            window_end = torch.tensor(last_scale_node * self.spacing_s, dtype=torch.float64)
+            goal_scale_total /= float(goal_basis(window_end, self._k)[0])
+        # Rows past max_time only served the scale window.
+        position, velocity, acceleration = position[:num_nodes], velocity[:num_nodes], acceleration[:num_nodes]
         self.weight_column_scale = weight_scale
         self.goal_column_scale = goal_scale_total
         # The goal column is tabulated too (its closed form makes the nodes exact): a query is
@@ -420,7 +440,7 @@ class ProDMP:
 def _column_maxima(
     position: torch.Tensor, velocity: torch.Tensor, acceleration: torch.Tensor, last_node: int
 ) -> torch.Tensor:
-    """max_t |Phi_i(t)| over [0, tau] per column, refined between nodes.
+    """max_t |Phi_i(t)| over the nodes 0 .. last_node per column, refined between nodes.
 
     At an interior node maximum the extremum lies within one spacing; a Newton step on
     Phi' = 0 gives its value, Phi - Phi'^2 / (2 Phi''), to O(h^3) instead of O(h^2).
@@ -435,5 +455,6 @@ def _column_maxima(
     refined = value - slope**2 / (2.0 * torch.where(interior, curvature, torch.ones_like(curvature)))
     maxima = torch.where(interior, refined, value).abs()
     if bool((maxima == 0).any()):
-        raise ValueError("auto_scale_basis: a basis column is zero over [0, tau]; cannot normalize")
+        raise ValueError("auto_scale_basis: a basis column is zero over the scale window "
+                         "[0, scale_horizon * tau]; cannot normalize")
     return maxima
