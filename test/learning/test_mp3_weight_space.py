@@ -67,3 +67,23 @@ def test_bad_input_names_the_argument():
         WeightSpaceMP(MPConfig(type="dmp"), 1.0, 0.02)
     with pytest.raises(ValueError, match="obs"):
         policy_input(np.zeros(3), 0, 10, True)
+
+
+def test_scale_horizon_reaches_the_prodmp_and_old_skills_load_with_the_default():
+    import dataclasses
+
+    old = {k: v for k, v in dataclasses.asdict(MPConfig(num_basis=4)).items() if k != "scale_horizon"}
+    assert MPConfig(**old).scale_horizon == 1.0  # skill metadata written before the field
+    cfg = dict(type="prodmp", num_basis=4, weights_scale=0.3, goal_scale=0.3)
+    today = WeightSpaceMP(MPConfig(**cfg), 2.0, 0.02)
+    mpt = WeightSpaceMP(MPConfig(**cfg, scale_horizon=5.0), 2.0, 0.02)
+    assert (today.mp.scale_horizon, mpt.mp.scale_horizon) == (1.0, 5.0)
+    # The goal stays the exact attractor q_b + goal_scale * w_g either way; of the weights only
+    # the last (centre at tau, still rising after it) loses authority: 1 / 1.380 per unit.
+    w = torch.randn(3, 7, 5, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    for keep, factor in (([0, 1, 2, 4], 1.0), ([3], 1.37998)):
+        masked = torch.zeros_like(w)
+        masked[..., keep] = w[..., keep]
+        pos_today = today.trajectory(masked.flatten(-2), TIMES, 0.0, Q0.expand(3, 7), torch.zeros(3, 7))[0]
+        pos_mpt = mpt.trajectory(masked.flatten(-2), TIMES, 0.0, Q0.expand(3, 7), torch.zeros(3, 7))[0]
+        torch.testing.assert_close(pos_today - Q0, factor * (pos_mpt - Q0), rtol=2e-5, atol=1e-12)

@@ -80,7 +80,11 @@ class MPConfig:
     basis_bandwidth_factor: float = 3.0
     """Gaussian width factor h = factor / spacing^2."""
     auto_scale_basis: bool = True
-    """ProDMP only: normalize each basis column to unit maximum over [0, tau]."""
+    """ProDMP only: normalize each basis column to unit maximum over [0, scale_horizon * tau]."""
+    scale_horizon: float = 1.0
+    """ProDMP only: end of that window in units of tau. 1 = [0, tau]; 5 = MP_PyTorch 0.1.3 (and
+    fancy_gym 0.3), which takes each column's maximum over its 5 tau pre-compute range; 6 = 0.1.4.
+    It changes the columns that still rise after tau (box pushing: the last one; docs/mp.md)."""
 
 
 @dataclass

@@ -62,7 +62,8 @@ class WeightSpaceMP:
         if cfg.type == "prodmp":
             self.mp = ProDMP(num_dof, cfg.num_basis, duration_s, alpha=cfg.alpha, alpha_phase=cfg.alpha_phase,
                              basis_bandwidth_factor=cfg.basis_bandwidth_factor,
-                             auto_scale_basis=cfg.auto_scale_basis, dt=control_dt_s)
+                             auto_scale_basis=cfg.auto_scale_basis, scale_horizon=cfg.scale_horizon,
+                             dt=control_dt_s)
         else:
             self.mp = ProMP(num_dof, cfg.num_basis, duration_s, basis_bandwidth_factor=cfg.basis_bandwidth_factor,
                             num_basis_zero_start=cfg.num_basis_zero_start, weights_scale=cfg.weights_scale)
