@@ -17,3 +17,9 @@
     seed: -1             # -1 = the config's seed
     iterations: 0        # 0 = the config's trainer.iterations
     on_done: exit        # exit | stay (keep serving the final policy, transient_local)
+    # on_done: exit blocks until learner/policy has matched at least exit_min_readers readers
+    # (e.g. the planners you started; discovery can take seconds) and every matched reader of
+    # learner/policy and learner/metrics acked the last message: at most exit_delivery_timeout_s,
+    # then one warning line and exit anyway.
+    exit_min_readers: 0
+    exit_delivery_timeout_s: 10.0

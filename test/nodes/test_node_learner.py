@@ -46,17 +46,25 @@ def test_local_rollouts_publish_each_policy_and_resume_exactly(spawn, python, pr
     config = str(repo_root / "config/experiments/mp3bb_reach.yaml")
     p = probe()
     policies = p.record("learner/policy")
+    versions = lambda: [payload_version(bytes(m.data)) for m in policies]  # noqa: E731
     out = tmp_path / "run"
+    # exit_min_readers=1: the probe. A learner lives about 1.5 s, and discovery here takes 0.2 to
+    # 3 s: without it the learner can exit before it ever matched the probe (nothing to wait for).
     first = spawn("learner1", *node_cmd(python, "learner_node", config=config, overrides=LOCAL_OVERRIDES,
-                                        out_dir=str(out), iterations=2))
+                                        out_dir=str(out), iterations=2, exit_min_readers=1))
     assert p.spin_until(lambda: first.proc.poll() is not None, 60.0), first.log()
     assert first.proc.returncode == 0 and "iteration 2/2" in first.log(), first.log()
+    assert "without full delivery" not in first.log(), first.log()
+    # The learner exited only after the probe acked version 2; the probe may still be dispatching.
+    assert p.spin_until(lambda: 2 in versions(), 10.0), versions()
+    of_first = versions()
     resumed = spawn("learner2", *node_cmd(python, "learner_node", config=config, overrides=LOCAL_OVERRIDES,
-                                          out_dir=str(out), iterations=3, resume="auto"))
+                                          out_dir=str(out), iterations=3, resume="auto", exit_min_readers=1))
     assert p.spin_until(lambda: resumed.proc.poll() is not None, 60.0), resumed.log()
     assert resumed.proc.returncode == 0 and "iteration 3/3" in resumed.log(), resumed.log()
-    # The learner waits for the readers' acks before exiting; the probe may still be dispatching.
-    p.spin_until(lambda: any(payload_version(bytes(m.data)) == 3 for m in policies), 5.0)
+    assert "without full delivery" not in resumed.log(), resumed.log()
+    assert p.spin_until(lambda: 3 in versions(), 10.0), versions()
+    of_resumed = versions()[len(of_first):]
 
     # The uninterrupted run in-process, as `train` runs it.
     cfg = load_mp3_config(config, LOCAL_OVERRIDES + [f"trainer.out_dir={tmp_path / 'ref'}", "trainer.iterations=3"])
@@ -68,10 +76,11 @@ def test_local_rollouts_publish_each_policy_and_resume_exactly(spawn, python, pr
     for key, value in ref.state_tensors()[0].items():
         assert torch.equal(tensors[key], value), key
     ref.close()
-    # Each process publishes every version (transient_local, depth 1: a late-matched reader gets
-    # the latest); what arrived is in order and ends with the checkpoint's policy, version 3.
-    versions = [payload_version(bytes(m.data)) for m in policies]
-    assert versions and versions == sorted(versions) and versions[-1] == 3, versions
+    # Each process publishes every version it reaches (the first 0, 1, 2; the resumed one 2, 3).
+    # transient_local, depth 1: a reader that matches late gets only the latest at that time, so
+    # earlier ones may be skipped, but each process's last version always arrives, in order.
+    assert of_first[-1] == 2 and set(of_first) <= {0, 1, 2} and of_first == sorted(set(of_first)), of_first
+    assert of_resumed[-1] == 3 and set(of_resumed) <= {2, 3} and of_resumed == sorted(set(of_resumed)), of_resumed
     last = load_skill(bytes(policies[-1].data)).policy.state_dict()
     assert all(torch.equal(v, tensors[f"policy/{k}"]) for k, v in last.items())
 
@@ -179,3 +188,17 @@ def test_two_namespaced_stacks_feed_one_learner(spawn, python, probe, tmp_path, 
     assert set(final["learner/last_sequence"]) == {"/env0", "/env1"}
     assert_every_record_accounted(final, wait_for_records(p, record_msgs, final))
     assert all(n.alive() for n in nodes)
+
+
+@pytest.mark.timeout(60)
+def test_exit_waits_for_readers_at_most_the_bound_and_says_so(spawn, python, tmp_path, repo_root):
+    """exit_min_readers that never match: the learner still exits (code 0) after
+    exit_delivery_timeout_s, with one warning line naming what was not delivered."""
+    config = str(repo_root / "config/experiments/mp3bb_reach.yaml")
+    learner = spawn("learner", *node_cmd(python, "learner_node", config=config, overrides=LOCAL_OVERRIDES,
+                                         out_dir=str(tmp_path / "run"), iterations=1, exit_min_readers=3,
+                                         exit_delivery_timeout_s=1.0))
+    assert learner.proc.wait(45.0) == 0, learner.log()
+    log = learner.log()
+    assert log.count("without full delivery") == 1, log
+    assert "of exit_min_readers 3 readers" in log, log
