@@ -73,6 +73,10 @@ class MPConfig:
     relative: bool = True
     """Goal (ProDMP) / whole trajectory (ProMP) relative to the position the segment starts from,
     so a zero policy output holds the arm still."""
+    tau_s: Optional[float] = None
+    """ProDMP only: the primitive's duration tau in s (basis centres span [0, tau], the phase
+    decays over it); null = the episode duration. fancy_gym's box-pushing ProDMP uses 1.5 s for
+    its 2 s episode."""
     alpha: float = 10.0
     """ProDMP spring constant (beta = alpha / 4)."""
     alpha_phase: float = 3.0

@@ -60,7 +60,11 @@ class WeightSpaceMP:
             raise ValueError(f"duration_s: expected a positive episode duration, got {duration_s}")
         self.cfg, self.num_dof = cfg, int(num_dof)
         if cfg.type == "prodmp":
-            self.mp = ProDMP(num_dof, cfg.num_basis, duration_s, alpha=cfg.alpha, alpha_phase=cfg.alpha_phase,
+            tau = duration_s if getattr(cfg, "tau_s", None) is None else float(cfg.tau_s)
+            if not (math.isfinite(tau) and tau > 0):
+                raise ValueError(f"cfg.tau_s: expected a positive duration in s or None, got {cfg.tau_s}")
+            self.mp = ProDMP(num_dof, cfg.num_basis, tau, alpha=cfg.alpha, alpha_phase=cfg.alpha_phase,
+                             max_time=max(2.0 * tau, duration_s),
                              basis_bandwidth_factor=cfg.basis_bandwidth_factor,
                              auto_scale_basis=cfg.auto_scale_basis, scale_horizon=cfg.scale_horizon,
                              dt=control_dt_s)
