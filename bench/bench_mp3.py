@@ -269,6 +269,54 @@ def switch_eval(path: Path, episodes: int) -> dict:
             **{f"{task}/{k.split('/')[1]}": v for task, m in out.items() for k, v in m.items()}}
 
 
+def throughput(config: str, iterations: int, workers: int, eval_every: int, repeats: int) -> list[dict]:
+    """End-to-end ``train`` throughput against rollout-only throughput, same run, same settings.
+
+    Rollout-only: the iteration's episodes alone (``SegmentSampler`` of the current policy +
+    ``RolloutPool.run``, what ``bench/bench_rollout.py`` times). End to end: ``train_iteration``
+    (collection, update, the evaluation when due, with the jerk recorder as ``train`` runs it).
+    The two alternate in blocks of ``iterations`` so load drifts hit both; one JSON line each
+    for the collection, update and evaluation shares and the ratio.
+    """
+    from trpl_ros.learning.trainer import derived_seeds
+
+    cfg = load_mp3_config(CFG / config, COMMON + ["trainer.out_dir=/tmp/bench_mp3_throughput",
+                                                  f"trainer.eval_every={eval_every}", f"task.num_workers={workers}"])
+    trainer = build_trainer(cfg, default_callbacks=False)
+    rows = []
+    try:
+        trainer.train_iteration()  # warm-up: worker start, first allocations
+        rollout_s = train_s = 0.0
+        rollout_steps = train_steps = 0
+        parts = {"time/collect_s": 0.0, "time/update_s": 0.0}
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for i in range(iterations):
+                seed = derived_seeds(cfg.seed, 7, i, n=1)[0]
+                batch = trainer.rollouts.run(trainer.sampler(), trainer.mp, trainer.episodes_per_iteration, seed)
+                rollout_steps += int(np.sum(batch.lengths))
+            rollout_s += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            for _ in range(iterations):
+                before = trainer.env_steps
+                metrics = trainer.train_iteration()
+                train_steps += trainer.env_steps - before
+                for key in parts:
+                    parts[key] += metrics[key]
+            train_s += time.perf_counter() - t0
+        eval_s = train_s - sum(parts.values())
+        rollout_rate, train_rate = rollout_steps / rollout_s, train_steps / train_s
+        rows.append({"figure": "mp3_train_throughput", "config": config, "workers": workers,
+                     "eval_every": eval_every, "iterations": iterations * repeats,
+                     "rollout_env_steps_per_s": rollout_rate, "train_env_steps_per_s": train_rate,
+                     "ratio": train_rate / rollout_rate, "ratio_of": "end-to-end train / rollout-only env steps per s",
+                     "share_collect": parts["time/collect_s"] / train_s, "share_update": parts["time/update_s"] / train_s,
+                     "share_eval": eval_s / train_s, "minutes_per_2e7_steps": 2e7 / train_rate / 60})
+    finally:
+        trainer.close()
+    return rows
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -300,7 +348,17 @@ def main() -> int:
     sw_p = sub.add_parser("switch-eval", help="evaluate a box-pushing checkpoint with and without the goal switch")
     sw_p.add_argument("checkpoint", type=Path)
     sw_p.add_argument("--episodes", type=int, default=40)
+    tp_p = sub.add_parser("throughput", help="end-to-end train vs rollout-only env steps/s, same run")
+    tp_p.add_argument("--config", default="mp3_box_pushing_dense.yaml")
+    tp_p.add_argument("--iterations", type=int, default=25, help="iterations per block (one evaluation each)")
+    tp_p.add_argument("--repeats", type=int, default=4, help="alternating blocks of each kind")
+    tp_p.add_argument("--workers", type=int, default=2)
+    tp_p.add_argument("--eval-every", type=int, default=25)
     args = ap.parse_args()
+    if args.cmd == "throughput":
+        for row in throughput(args.config, args.iterations, args.workers, args.eval_every, args.repeats):
+            print(json.dumps(row), flush=True)
+        return 0
     if args.cmd == "switch-eval":
         print(json.dumps(switch_eval(args.checkpoint, args.episodes)), flush=True)
         return 0
