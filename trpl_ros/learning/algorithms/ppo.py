@@ -10,7 +10,7 @@ from trpl_ros.learning.policy import gaussian_log_prob
 
 
 def ppo_surrogate(mean: torch.Tensor, cov: torch.Tensor, batch: OnPolicyBatch, advantages: torch.Tensor,
-                  cfg, diag: bool, entropy_target: float | None = None) -> SurrogateOutput:
+                  cfg, diag: bool, entropy_target: float | None = None, diagnostics: bool = True) -> SurrogateOutput:
     """L = -E[min(rho A, clip(rho, 1 - c, 1 + c) A)], rho = pi(a|s) / pi_old(a|s).
 
     Parameters
@@ -23,6 +23,7 @@ def ppo_surrogate(mean: torch.Tensor, cov: torch.Tensor, batch: OnPolicyBatch, a
     cfg : AlgorithmConfig
         Uses ``clip_ratio``.
     entropy_target : unused (PPO has no entropy control).
+    diagnostics : unused (PPO's metrics are cheap).
     """
     log_prob = gaussian_log_prob(batch.actions, mean, cov, diag)
     log_ratio = log_prob - batch.log_probs

@@ -19,7 +19,8 @@ from trpl_ros.learning.policy import gaussian_log_prob
 
 
 def trpl_surrogate(mean: torch.Tensor, cov: torch.Tensor, batch: OnPolicyBatch, advantages: torch.Tensor,
-                   cfg, diag: bool, entropy_target: float | None = None) -> SurrogateOutput:
+                   cfg, diag: bool, entropy_target: float | None = None, diagnostics: bool = True
+                   ) -> SurrogateOutput:
     """Projected-ratio surrogate plus alpha times the trust-region regression loss.
 
     Parameters
@@ -32,6 +33,9 @@ def trpl_surrogate(mean: torch.Tensor, cov: torch.Tensor, batch: OnPolicyBatch, 
         Uses ``projection`` (kl | w2 | frob), ``mean_bound``, ``cov_bound``, ``trust_region_coef``.
     entropy_target : float, optional
         If given, the projected covariance is scaled so its entropy is at least this (nats).
+    diagnostics : bool
+        Compute the ``policy/*`` and ``projection/*`` metrics (four more distance evaluations);
+        ``policy_update`` asks for them only in its final pass over the batch.
 
     Returns
     -------
@@ -54,6 +58,9 @@ def trpl_surrogate(mean: torch.Tensor, cov: torch.Tensor, batch: OnPolicyBatch, 
     policy_loss = -(ratio * advantages.double()).mean()
     tr_loss = projections.trust_region_loss(kind, mean64, cov64, proj_mean, proj_cov, diag=diag)
     loss = (policy_loss + cfg.trust_region_coef * tr_loss).to(mean.dtype)
+    if not diagnostics:
+        return SurrogateOutput(loss, proj_mean, proj_cov, {"losses/policy": policy_loss.detach(),
+                                                           "losses/trust_region": tr_loss.detach()})
     with torch.no_grad():
         violated = ((projections.mean_distance(kind, mean64, old_mean, old_cov, diag=diag) > cfg.mean_bound)
                     | (projections.cov_distance(kind, cov64, old_cov, diag=diag) > cfg.cov_bound))

@@ -121,7 +121,8 @@ def policy_update(policy: GaussianPolicy, value_fn: Optional[nn.Module], optimiz
                 if cfg.normalize_advantages and len(mb) > 1:
                     adv = (adv - adv.mean()) / (adv.std(unbiased=False) + 1e-8)
                 mean, cov = policy.distribution(mb.obs)
-                out = surrogate(mean, cov, mb, adv, cfg, policy.diag, entropy_target=entropy_target)
+                out = surrogate(mean, cov, mb, adv, cfg, policy.diag, entropy_target=entropy_target,
+                                diagnostics=False)
                 loss = out.loss
                 if cfg.entropy_coef:
                     loss = loss - cfg.entropy_coef * gaussian_entropy(out.cov, policy.diag).mean()
