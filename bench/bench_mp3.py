@@ -244,10 +244,12 @@ def energy_png(out: Path, budget: int | None, path: Path, family: str) -> dict:
             "png": str(path), **summary}
 
 
-def switch_eval(path: Path, episodes: int) -> dict:
+def switch_eval(path: Path, episodes: int, tasks: list[str] | None = None) -> dict:
     """A box-pushing skill evaluated on its own task and with the goal switch (same contexts):
     the ratio goal-switch success / own-task success says how much of the skill survives a goal
-    that moves after 20 % of the episode (an MP3-BB skill cannot react; thesis sec. 4.4)."""
+    that moves after 20 % of the episode (an MP3-BB skill cannot react; thesis sec. 4.4).
+    ``tasks`` replaces the second task (e.g. ``reach_dense`` for a skill trained on
+    ``reach_sparse``: the same skill scored by another reward); the ratio is then of the last."""
     import dataclasses
 
     from trpl_ros.cli.mp3_wiring import evaluate_skill, experiment_config
@@ -257,15 +259,16 @@ def switch_eval(path: Path, episodes: int) -> dict:
     tensors, meta = load_checkpoint(path)
     cfg = experiment_config(meta["config"])
     skill = skill_from_parts(tensors, meta, str(path))
+    others = tasks or ["box_pushing_goal_switch"]
     out = {}
-    for task in (cfg.task.name, "box_pushing_goal_switch"):
+    for task in [cfg.task.name, *others]:
         c = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, name=task, num_workers=0))
         out[task] = evaluate_skill(c, skill, episodes, cfg.seed)
-    own, switch = (out[cfg.task.name]["eval/success_rate"], out["box_pushing_goal_switch"]["eval/success_rate"])
-    return {"figure": "goal_switch_transfer", "checkpoint": str(path), "trained_on": cfg.task.name,
-            "replan_every": cfg.task.replan_every, "iteration": meta.get("iteration"),
+    own, other = out[cfg.task.name]["eval/success_rate"], out[others[-1]]["eval/success_rate"]
+    return {"figure": "goal_switch_transfer" if tasks is None else "task_transfer", "checkpoint": str(path),
+            "trained_on": cfg.task.name, "replan_every": cfg.task.replan_every, "iteration": meta.get("iteration"),
             "env_steps": meta.get("env_steps"), "episodes": episodes,
-            "ratio": switch / own if own > 0 else float("nan"), "ratio_of": "goal-switch success / own-task success",
+            "ratio": other / own if own > 0 else float("nan"), "ratio_of": f"{others[-1]} success / own-task success",
             **{f"{task}/{k.split('/')[1]}": v for task, m in out.items() for k, v in m.items()}}
 
 
@@ -348,6 +351,8 @@ def main() -> int:
     sw_p = sub.add_parser("switch-eval", help="evaluate a box-pushing checkpoint with and without the goal switch")
     sw_p.add_argument("checkpoint", type=Path)
     sw_p.add_argument("--episodes", type=int, default=40)
+    sw_p.add_argument("--tasks", nargs="+", default=None,
+                      help="evaluate on these tasks instead of box_pushing_goal_switch (e.g. reach_dense)")
     tp_p = sub.add_parser("throughput", help="end-to-end train vs rollout-only env steps/s, same run")
     tp_p.add_argument("--config", default="mp3_box_pushing_dense.yaml")
     tp_p.add_argument("--iterations", type=int, default=25, help="iterations per block (one evaluation each)")
@@ -360,7 +365,7 @@ def main() -> int:
             print(json.dumps(row), flush=True)
         return 0
     if args.cmd == "switch-eval":
-        print(json.dumps(switch_eval(args.checkpoint, args.episodes)), flush=True)
+        print(json.dumps(switch_eval(args.checkpoint, args.episodes, args.tasks)), flush=True)
         return 0
     budget = int(args.steps) if args.steps else None
     if args.cmd in ("run", "all"):
