@@ -1,5 +1,5 @@
-"""PandaSim with the tasks: start states, step = advance + score, goal switching, divergence,
-and the integer-nanosecond time base."""
+"""PandaSim with the tasks: start states, step = advance + score, goal switching and goals set
+mid-episode, divergence, and the integer-nanosecond time base."""
 
 import math
 
@@ -11,6 +11,7 @@ from trpl_ros.sim import timing
 from trpl_ros.sim.robot import ROD_DOWN_ROT
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import box_pushing, make_task
+from trpl_ros.sim.tasks.rewards import yaw_quaternion
 
 
 def test_box_pushing_starts_with_the_rod_down_15_cm_above_the_box():
@@ -88,6 +89,78 @@ def test_goal_switch_shows_and_scores_the_new_goal_from_step_20():
         box = sim.readings().box_pos
         assert math.isclose(out.info["reward_terms"]["goal"], -3.5 * np.linalg.norm(box - goal.pos), rel_tol=1e-12)
     assert np.array_equal(sim.data.mocap_pos[0], second.pos)
+
+
+def test_the_built_in_switch_is_a_set_goal_and_a_set_goal_replays_it_bit_for_bit():
+    """The goal-switch task's schedule enters through set_goal; the dense task given the same
+    goal at the same step by set_goal runs the very same episode (the rewards differ only by
+    name: both are dense)."""
+    task = make_task("box_pushing_goal_switch", horizon=30)
+    switching = PandaSim(task)
+    switching.reset(context=[0.5, -0.3, 0.5], rng=np.random.default_rng(7))
+    planned = task.goal_schedule(np.array([0.5, -0.3, 0.5]), np.random.default_rng(7))
+    assert switching.goal_schedule.switch_steps == planned.switch_steps == (0, 6)
+    for got, want in zip(switching.goal_schedule.goals, planned.goals):
+        assert np.array_equal(got.pos, want.pos) and np.array_equal(got.quat, want.quat)
+    second = planned.goals[1]
+    dense = PandaSim(make_task("box_pushing_dense", horizon=30))
+    dense.reset(context=[0.5, -0.3, 0.5])
+    controller = PDGravityController(dense.pin_model, *GAINS_THESIS_50HZ)
+    q_push = dense.state()[0] + 0.2
+    for k in range(30):
+        if k == 5:  # while the state at t_5 is current: in force from the next step, as sim_node does
+            dense.set_goal(second.pos, second.quat, 6)
+        a, b = switching.step(controller.torque(*switching.state(), q_push, np.zeros(7))), dense.step(
+            controller.torque(*dense.state(), q_push, np.zeros(7)))
+        assert np.array_equal(a.obs, b.obs) and a.reward == b.reward
+    assert np.array_equal(dense.data.mocap_pos[0], second.pos)
+    assert switching.episode_metrics() == dense.episode_metrics()
+
+
+def test_set_goal_is_observed_and_scored_from_its_step_and_bad_goals_change_nothing():
+    task = make_task("box_pushing_dense", horizon=10)
+    sim = PandaSim(task)
+    sim.reset(context=[0.5, -0.3, 0.5])
+    first = sim.goal_schedule.goals[0]
+    controller = PDGravityController(sim.pin_model, *GAINS_THESIS_50HZ)
+    q0 = sim.state()[0]
+    sim.step(controller.torque(*sim.state(), q0, np.zeros(7)))
+    pos, quat = np.array([0.35, 0.2, 0.0]), yaw_quaternion(1.0)
+    bad = [
+        ((pos, quat, 0), r"at_step: expected a control step from the current one \(1\)"),
+        ((pos, quat, 10), r"to the last \(9\), got 10"),
+        (([0.7, 0.2, 0.0], quat, 3), r"x = 0.7 m outside the task's goal range \[0.3, 0.6\]"),
+        (([0.35, -0.5, 0.0], quat, 3), "y = -0.5 m outside"),
+        (([0.35, 0.2, 0.1], quat, 3), "z = 0.1 m, expected 0"),
+        ((pos, [0.0, 1.0, 0.0, 0.0], 3), "a turn about z only"),
+        ((pos, 2 * quat, 3), "expected a unit quaternion"),
+        (([math.nan, 0.2, 0.0], quat, 3), "expected 3 finite values"),
+    ]
+    for args, message in bad:
+        with pytest.raises(ValueError, match=message):
+            sim.set_goal(*args)
+    assert sim.goal_schedule.switch_steps == (0,)
+    sim.set_goal(pos, quat, 3)
+    sim.set_goal(pos + [0.1, 0, 0], quat, 3)  # the same step again: the later goal replaces it
+    for k in range(1, 5):
+        goal = first.pos if k < 3 else pos + [0.1, 0, 0]
+        assert np.array_equal(sim.observation()[21:24], goal)
+        out = sim.step(controller.torque(*sim.state(), q0, np.zeros(7)))
+        box = sim.readings().box_pos
+        assert math.isclose(out.info["reward_terms"]["goal"], -3.5 * np.linalg.norm(box - goal), rel_tol=1e-12)
+    assert sim.goal_schedule.switch_steps == (0, 3)
+    sim.set_goal(pos, quat, sim.step_index)  # the current step: in force (and shown) at once
+    assert np.array_equal(sim.observation()[21:24], pos) and np.array_equal(sim.data.mocap_pos[0], pos)
+
+
+def test_reach_goals_move_the_rod_tip_target_inside_the_goal_box():
+    sim = PandaSim(make_task("reach_dense", horizon=5))
+    sim.reset(context=[0.45, 0.0, 0.3])
+    goal = sim.set_goal([0.5, 0.1, 0.25], [0.0, 0.0, 0.0, 1.0], 2)
+    assert np.array_equal(goal.quat, [1.0, 0.0, 0.0, 0.0])  # reach has no orientation target
+    with pytest.raises(ValueError, match="outside the task's goal box"):
+        sim.set_goal([0.45, 0.0, 0.5], [1.0, 0.0, 0.0, 0.0], 2)
+    assert np.array_equal(sim.goal_schedule.at(2).pos, [0.5, 0.1, 0.25])
 
 
 def test_a_nan_state_ends_the_episode_flagged_and_the_sim_recovers_on_reset():

@@ -11,6 +11,13 @@ logged rows; ``step`` is exactly ``advance`` followed by ``score`` of that one s
 ``controller.torque`` per step, bit for bit): it runs a stretch optimistically on preallocated
 buffers and replays it step by step when a check of the stretch finds anything amiss.
 
+Goals: ``reset`` puts the context's goal in force from step 0; every later goal, a task's own
+switch (``box_pushing_goal_switch``) as well as one set from outside mid-episode (sim_node's
+``task/goal``), enters through ``set_goal(position, quaternion, at_step)``. The observation at
+t_k shows the goal in force during step k and step k is scored on it: ``at_step`` may be the
+current step only while nobody has seen its observation yet (sim_node, which has published it,
+uses the next step).
+
 Divergence: MuJoCo flags a NaN/inf/huge position, velocity, acceleration or control with a
 warning (and resets the state). Any such warning, or a non-finite state, marks the step as
 ``diverged``: the episode terminates there with the task's ``diverged_reward``.
@@ -27,7 +34,7 @@ import pinocchio
 
 from trpl_ros.control import PDGravityController
 from trpl_ros.sim import robot
-from trpl_ros.sim.tasks.base import GoalSchedule, Readings, Task
+from trpl_ros.sim.tasks.base import Goal, GoalSchedule, Readings, Task
 
 _BADQPOS = int(mujoco.mjtWarning.mjWARN_BADQPOS)
 _BADQVEL = int(mujoco.mjtWarning.mjWARN_BADQVEL)
@@ -184,7 +191,8 @@ class PandaSim:
         task = self.task
         context = task.sample_context(rng) if context is None else task.check_context(context)
         self.context = np.array(context, dtype=float)
-        self._schedule = task.goal_schedule(self.context, rng)
+        planned = task.goal_schedule(self.context, rng)
+        self._schedule = GoalSchedule(planned.goals[:1])
         model, data = self.model, self.data
         mujoco.mj_resetData(model, data)
         data.qpos[:7] = self._start_q
@@ -197,6 +205,8 @@ class PandaSim:
         self._tau_ready = 0
         self._diverged = False
         self._current_goal_step = -1
+        for goal, start in zip(planned.goals[1:], planned.switch_steps[1:]):
+            self.set_goal(goal.pos, goal.quat, start)
         self._show_goal(0)
         mujoco.mj_forward(model, data)
         self._tau[0] = 0.0
@@ -225,6 +235,40 @@ class PandaSim:
     @property
     def goal_schedule(self) -> GoalSchedule:
         return self._schedule
+
+    def set_goal(self, position, quaternion, at_step: int) -> Goal:
+        """Put a goal in force from control step ``at_step`` on, until the next later switch.
+
+        A goal already switching in at ``at_step`` is replaced; earlier steps keep theirs (they
+        have been observed, some executed). The goal marker moves when the goal comes into force.
+
+        Parameters
+        ----------
+        position : array, shape [3]
+            m, world (= robot base) frame.
+        quaternion : array, shape [4]
+            (w, x, y, z).
+        at_step : int
+            ``step_index <= at_step < task.horizon``.
+
+        Returns
+        -------
+        Goal
+            What the task made of the pose (``Task.goal_from_pose``; ValueError when it refuses).
+        """
+        if self._schedule is None or self.done:
+            raise RuntimeError(f"set_goal: no episode running (step {self._step_index} of {self.task.horizon}, "
+                               f"diverged={self._diverged}); call reset() first")
+        k, horizon = self._step_index, self.task.horizon
+        if int(at_step) != at_step or not k <= at_step < horizon:
+            raise ValueError(f"at_step: expected a control step from the current one ({k}) to the last "
+                             f"({horizon - 1}), got {at_step}")
+        goal = self.task.goal_from_pose(position, quaternion)
+        self._schedule = self._schedule.with_goal(goal, int(at_step))
+        if at_step == k:
+            self._current_goal_step = -1  # the goal in force now changed: show it
+        self._show_goal(k)
+        return goal
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint positions q [7] rad and velocities qd [7] rad/s at the current step."""

@@ -58,6 +58,28 @@ class GoalSchedule:
         index = np.searchsorted(np.asarray(self.switch_steps), np.asarray(step_indices), side="right") - 1
         return (np.stack([g.pos for g in self.goals])[index], np.stack([g.quat for g in self.goals])[index])
 
+    def with_goal(self, goal: Goal, step_index: int) -> GoalSchedule:
+        """This schedule with ``goal`` in force from control step ``step_index`` until the next
+        later switch (a goal already switching in at that step is replaced)."""
+        pairs = sorted([(s, g) for s, g in zip(self.switch_steps, self.goals) if s != step_index]
+                       + [(int(step_index), goal)], key=lambda pair: pair[0])
+        return GoalSchedule(tuple(g for _, g in pairs), tuple(s for s, _ in pairs))
+
+
+UNIT_QUAT_TOLERANCE = 1e-6
+"""How far from 1 the norm of a goal quaternion may be (``check_unit_quaternion``)."""
+
+
+def check_unit_quaternion(quat) -> np.ndarray:
+    """``quat`` (w, x, y, z) as a float array [4] of norm 1 +- ``UNIT_QUAT_TOLERANCE``, or ValueError."""
+    quat = np.asarray(quat, dtype=float)
+    if quat.shape != (4,) or not np.all(np.isfinite(quat)):
+        raise ValueError(f"quaternion: expected 4 finite values (w, x, y, z), got {quat.tolist()}")
+    norm = float(np.sqrt(quat @ quat))
+    if abs(norm - 1.0) > UNIT_QUAT_TOLERANCE:
+        raise ValueError(f"quaternion: expected a unit quaternion (norm 1 +- {UNIT_QUAT_TOLERANCE:g}), got norm {norm:.9g}")
+    return quat
+
 
 @dataclasses.dataclass(frozen=True)
 class Readings:
@@ -174,6 +196,18 @@ class Task:
     def goal_schedule(self, context: np.ndarray, rng: np.random.Generator) -> GoalSchedule:
         """The goals of an episode with this context (random switches drawn from ``rng``)."""
         raise NotImplementedError
+
+    def goal_from_pose(self, position, quaternion) -> Goal:
+        """The goal a pose sets mid-episode (``PandaSim.set_goal``), or ValueError saying why not.
+
+        Parameters
+        ----------
+        position : array, shape [3]
+            m, in the world (= robot base) frame.
+        quaternion : array, shape [4]
+            (w, x, y, z), unit norm.
+        """
+        raise ValueError(f"task {self.name!r} has no goal that a pose can move")
 
     def start_q(self, pin_model) -> np.ndarray:
         """Start joint positions [7] rad (constant per task)."""

@@ -22,6 +22,10 @@ to straight down exceeds pi / 4 (else 0):
   -350 |box - goal| - 100 rot / pi - 50 |qd|
 - goal switching: at step 20 (20% of the episode) the goal moves by (dx, dy) ~ U[-0.25, 0.2]^2
   m, clipped to the context's x/y ranges, with a new yaw ~ U[0, 2 pi); reward dense by default.
+- A goal set mid-episode (``goal_from_pose``: topic ``task/goal``, and the switch above) must
+  lie in the context's ranges x in [0.3, 0.6] m, y in [-0.45, 0.45] m (well inside the table,
+  whose top spans x in [-0.15, 1.05], y in [-0.75, 0.75]) at z = 0 (+- 1 mm), with a unit
+  quaternion that turns about z only: the box lies flat, so any other goal cannot be reached.
 
 The thesis text prints a slightly different variant: the rod term clipped at 10 instead of 100,
 a rod-rotation term -clip(2/pi arccos|<h, h_0>|, 0.25, 2) (every step, also counting the rod's
@@ -39,7 +43,7 @@ import numpy as np
 from trpl_ros.control import GAINS_THESIS_50HZ
 from trpl_ros.sim.robot import HOME_Q, ROD_DOWN_ROT, solve_ik
 from trpl_ros.sim.tasks import rewards
-from trpl_ros.sim.tasks.base import Goal, GoalSchedule, Readings, Task
+from trpl_ros.sim.tasks.base import UNIT_QUAT_TOLERANCE, Goal, GoalSchedule, Readings, Task, check_unit_quaternion
 
 BOX_START_POS = np.array([0.4, 0.3, 0.0])
 """Box start position (centre of the base plate), m."""
@@ -50,6 +54,8 @@ GOAL_X_RANGE_M = (0.3, 0.6)
 GOAL_Y_RANGE_M = (-0.45, 0.45)
 GOAL_MIN_DISTANCE_M = 0.3
 """Goals closer than this to the box start (in the plane) are redrawn."""
+GOAL_Z_TOLERANCE_M = 1e-3
+"""How far from z = 0 a goal set mid-episode may be, m."""
 SUCCESS_POS_M = 0.05
 SUCCESS_ROT_RAD = 0.5
 SWITCH_FRACTION = 0.2
@@ -128,6 +134,24 @@ class BoxPushing(Task):
         y = float(np.clip(context[1] + delta[1], *GOAL_Y_RANGE_M))
         second = _goal(np.array([x, y, rng.uniform(0.0, 2.0 * math.pi)]))
         return GoalSchedule((first, second), (0, self.switch_step))
+
+    def goal_from_pose(self, position, quaternion) -> Goal:
+        """Box target: x, y in the context's ranges, z = 0 (+- 1 mm), a yaw-only unit quaternion."""
+        pos = np.asarray(position, dtype=float)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise ValueError(f"position: expected 3 finite values (m), got {pos.tolist()}")
+        for axis, value, (low, high) in (("x", pos[0], GOAL_X_RANGE_M), ("y", pos[1], GOAL_Y_RANGE_M)):
+            if not low <= value <= high:
+                raise ValueError(f"position: {axis} = {value:.6g} m outside the task's goal range "
+                                 f"[{low:g}, {high:g}] m")
+        if abs(pos[2]) > GOAL_Z_TOLERANCE_M:
+            raise ValueError(f"position: z = {pos[2]:.6g} m, expected 0 (the box origin on the table) "
+                             f"+- {GOAL_Z_TOLERANCE_M:g} m")
+        quat = check_unit_quaternion(quaternion)
+        if max(abs(quat[1]), abs(quat[2])) > UNIT_QUAT_TOLERANCE:
+            raise ValueError(f"quaternion: expected a turn about z only (x = y = 0: the box lies flat), "
+                             f"got (w, x, y, z) = {quat.tolist()}")
+        return Goal(pos.copy(), quat.copy())
 
     def start_q(self, pin_model) -> np.ndarray:
         if self._start_q is None:

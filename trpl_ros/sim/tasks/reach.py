@@ -17,6 +17,8 @@ Constants (chosen here; see docs/tasks.md for why):
   without approaching the sampled-loop bound (max |eig(dt M^-1 Kd)| stays 1.36 < 2 over the
   reach workspace, set by the wrist and the q1 = -q3 direction).
 - Success: final tip-goal distance <= 0.02 m.
+- A goal set mid-episode (``goal_from_pose``: topic ``task/goal``) moves the rod-tip target
+  within the same goal box; its orientation must be a unit quaternion and is otherwise unused.
 
 Rewards, with d = |tip - goal| (m) and tau the policy's torque excluding gravity (N m):
 
@@ -37,7 +39,7 @@ import numpy as np
 from trpl_ros.control import PDGains
 from trpl_ros.sim.robot import HOME_Q
 from trpl_ros.sim.tasks import rewards
-from trpl_ros.sim.tasks.base import Goal, GoalSchedule, Readings, Task
+from trpl_ros.sim.tasks.base import Goal, GoalSchedule, Readings, Task, check_unit_quaternion
 
 GOAL_LOW_M = np.array([0.40, -0.15, 0.20])
 GOAL_HIGH_M = np.array([0.55, 0.15, 0.35])
@@ -104,6 +106,18 @@ class Reach(Task):
 
     def goal_schedule(self, context, rng: np.random.Generator) -> GoalSchedule:
         return GoalSchedule((Goal(self.check_context(context).copy(), _IDENTITY_QUAT.copy()),))
+
+    def goal_from_pose(self, position, quaternion) -> Goal:
+        """Rod-tip target inside the goal box; the (unit) orientation is unused."""
+        pos = np.asarray(position, dtype=float)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise ValueError(f"position: expected 3 finite values (m), got {pos.tolist()}")
+        outside = (pos < self.goal_low_m) | (pos > self.goal_high_m)
+        if outside.any():
+            raise ValueError(f"position: {pos.tolist()} m outside the task's goal box "
+                             f"{self.goal_low_m.tolist()} .. {self.goal_high_m.tolist()} m")
+        check_unit_quaternion(quaternion)
+        return Goal(pos.copy(), _IDENTITY_QUAT.copy())
 
     def start_q(self, pin_model) -> np.ndarray:
         return HOME_Q.copy()
