@@ -38,6 +38,14 @@ class Probe:
             self._pubs[name] = self.node.create_publisher(ep.msg_class(), name, ep.qos.profile())
         self._pubs[name].publish(msg)
 
+    def advertise(self, name: str, timeout_s: float = 15.0, count: int = 1) -> None:
+        """Create the publisher of ``name`` and wait for ``count`` subscribers, so that every
+        message published next is delivered (none lost to discovery)."""
+        if name not in self._pubs:
+            ep = endpoint(name)
+            self._pubs[name] = self.node.create_publisher(ep.msg_class(), name, ep.qos.profile())
+        self.wait_matched(name, timeout_s, count)
+
     def spin_until(self, predicate, timeout_s: float, step_s: float = 0.01) -> bool:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:

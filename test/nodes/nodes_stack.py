@@ -1,4 +1,5 @@
-"""Helpers of the node tests: node command lines and waiting for a stack to come up."""
+"""Helpers of the node tests: node command lines, waiting for a stack to come up, and a small
+MP3 checkpoint for the planner."""
 
 from __future__ import annotations
 
@@ -30,3 +31,23 @@ def wait_ready(*procs, timeout_s: float = 30.0) -> None:
     for proc in procs:
         name = proc.args[2].rsplit(".", 1)[-1]
         assert proc.wait_for_log(f"{name} ready", timeout_s), proc.log()
+
+
+def make_checkpoint(path, repo_root, task: str = "box_pushing_dense", horizon: int = 60):
+    """Save an untrained MP3 box-pushing policy (the dense experiment on ``task``, seed 3) to
+    ``path``; returns its experiment config (what the in-process reference rolls out with)."""
+    from trpl_ros.cli.mp3_wiring import rollout_config
+    from trpl_ros.learning.mp3_config import load_mp3_config
+    from trpl_ros.learning.mp3_trainer import MP3Trainer
+    from trpl_ros.sim.rollout import RolloutPool
+
+    cfg = load_mp3_config(repo_root / "config/experiments/mp3_box_pushing_dense.yaml", [
+        f"task.name={task}", "task.num_workers=0", f"task.overrides={{horizon: {horizon}}}",
+        "trainer.tensorboard=false", "trainer.progress_bar=false", f"trainer.out_dir={path.parent}", "seed=3",
+        "trainer.samples_per_iteration=6"])
+    trainer = MP3Trainer(cfg, lambda c: RolloutPool(rollout_config(c), num_workers=0), default_callbacks=False)
+    try:
+        trainer.save(path)
+    finally:
+        trainer.close()
+    return cfg

@@ -1,5 +1,8 @@
 """Issue 9 test 2, the central test: one box-pushing MP3 episode through sim_node +
-controller_node + planner_node in lockstep equals the in-process rollout of the same episode.
+controller_node + planner_node in lockstep equals the in-process rollout of the same episode,
+for the dense task and for the goal-switch task (issue 15: the built-in switch at 20 % of the
+episode is the same ``PandaSim.set_goal`` event in both paths, and the replanning policy sees the
+new goal at its next replanning step).
 
 Both paths run the same functions on the same float64 values (times as integer ns, the same
 seeded generators, the same reductions), so the tolerance is 1e-9 relative; in practice the
@@ -10,40 +13,27 @@ import numpy as np
 import pytest
 import torch
 
-from nodes_stack import node_cmd, wait_ready
+from nodes_stack import make_checkpoint, node_cmd, wait_ready
 from trpl_ros.cli.mp3_wiring import rollout_config
 from trpl_ros.learning.algorithms.mp3 import SegmentSampler
-from trpl_ros.learning.mp3_config import load_mp3_config
 from trpl_ros.learning.mp3_skill import load_skill
-from trpl_ros.learning.mp3_trainer import MP3Trainer
 from trpl_ros.nodes.episode_record import decode_episode
 from trpl_ros.sim.rollout import RolloutPool
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
 HORIZON = 60
 SEED = 7
+GOAL = slice(21, 24)  # goal position in a box-pushing observation (q, qd, box pos, box quat, goal ...)
 
 
-def make_checkpoint(path, repo_root):
-    cfg = load_mp3_config(repo_root / "config/experiments/mp3_box_pushing_dense.yaml", [
-        "task.num_workers=0", f"task.overrides={{horizon: {HORIZON}}}", "trainer.tensorboard=false",
-        "trainer.progress_bar=false", f"trainer.out_dir={path.parent}", "seed=3",
-        "trainer.samples_per_iteration=6"])
-    trainer = MP3Trainer(cfg, lambda c: RolloutPool(rollout_config(c), num_workers=0), default_callbacks=False)
-    try:
-        trainer.save(path)
-    finally:
-        trainer.close()
-    return cfg
-
-
-def test_lockstep_episode_through_the_nodes_equals_the_in_process_rollout(spawn, python, probe, tmp_path, repo_root):
+@pytest.mark.parametrize("task", ["box_pushing_dense", "box_pushing_goal_switch"])
+def test_lockstep_episode_through_the_nodes_equals_the_in_process_rollout(spawn, python, probe, tmp_path, repo_root,
+                                                                          task):
     ckpt = tmp_path / "policy.safetensors"
-    cfg = make_checkpoint(ckpt, repo_root)
+    cfg = make_checkpoint(ckpt, repo_root, task, HORIZON)
     overrides = {"horizon": HORIZON}
-    sim = spawn("sim", *node_cmd(python, "sim_node", task="box_pushing_dense", task_overrides=overrides,
-                                 auto_start=False))
-    ctrl = spawn("ctrl", *node_cmd(python, "controller_node", task="box_pushing_dense", task_overrides=overrides,
+    sim = spawn("sim", *node_cmd(python, "sim_node", task=task, task_overrides=overrides, auto_start=False))
+    ctrl = spawn("ctrl", *node_cmd(python, "controller_node", task=task, task_overrides=overrides,
                                    require_trajectory=True))
     p = probe()
     records = p.record("learner/episodes")
@@ -61,6 +51,7 @@ def test_lockstep_episode_through_the_nodes_equals_the_in_process_rollout(spawn,
 
     assert meta["steps"] == HORIZON and not meta["diverged"]
     assert [s.step_index for s in ref.segments] == tensors["segment_steps"].tolist() == [0, 25, 50]
+    np.testing.assert_array_equal(tensors["obs"].numpy(), torch.cat([r["obs"] for r in sampler.records]).numpy())
     np.testing.assert_array_equal(tensors["actions"].numpy(), np.concatenate([r["actions"] for r in
                                                                               [rec for rec in sampler.records]]))
     np.testing.assert_allclose(tensors["segment_returns"].numpy(),
@@ -70,5 +61,10 @@ def test_lockstep_episode_through_the_nodes_equals_the_in_process_rollout(spawn,
     assert meta["final_rotation_error_rad"] == pytest.approx(ref.final_rotation_error_rad[0], rel=1e-9, abs=0)
     # The sampled weights moved the arm: the episode is not a trivial hold.
     assert np.abs(tensors["actions"].numpy()).max() > 0.1
+    goals = tensors["obs"].numpy()[:, GOAL]
+    if task == "box_pushing_goal_switch":  # switch at step 12: the replanning at 25 sees the new goal
+        assert not np.array_equal(goals[0], goals[1]) and np.array_equal(goals[1], goals[2])
+    else:
+        assert np.array_equal(goals[0], goals[1]) and np.array_equal(goals[1], goals[2])
     assert planner.wait_for_log("all 1 episodes done", 10.0)
     assert sim.alive() and ctrl.alive()

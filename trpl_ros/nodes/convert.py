@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -244,6 +245,42 @@ def read_tagged_array(msg: Float64MultiArray, topic: str, action: str, size: int
     if not np.all(np.isfinite(data)):
         raise Rejected(f"{topic}: non-finite values (NaN/inf) at {np.flatnonzero(~np.isfinite(data)).tolist()}; {action}")
     return episode, step, data
+
+
+@dataclass(frozen=True)
+class GoalPose:
+    """A parsed ``task/goal``: stamp (ns), position [3] m and quaternion (w, x, y, z) [4]."""
+
+    stamp_ns: int
+    position: np.ndarray
+    quaternion: np.ndarray
+
+
+def make_goal_pose(position, quaternion, frame_id: str, stamp_ns: int = 0) -> PoseStamped:
+    """PoseStamped of a goal: ``position`` [3] m, ``quaternion`` (w, x, y, z) [4] (ROS orders x, y, z, w)."""
+    (px, py, pz), (qw, qx, qy, qz) = (np.asarray(position, dtype=float).tolist(),
+                                      np.asarray(quaternion, dtype=float).tolist())
+    msg = PoseStamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = px, py, pz
+    o = msg.pose.orientation
+    o.w, o.x, o.y, o.z = qw, qx, qy, qz
+    return msg
+
+
+def read_goal_pose(msg: PoseStamped, topic: str, frame_id: str, action: str) -> GoalPose:
+    """Validate a goal pose: ``header.frame_id`` must be ``frame_id``, every value finite."""
+    if msg.header.frame_id != frame_id:
+        raise Rejected(f"{topic}: expected header.frame_id {frame_id!r} (the sim's world frame), got "
+                       f"{msg.header.frame_id!r}; {action}")
+    p, o = msg.pose.position, msg.pose.orientation
+    values = {"position.x": p.x, "position.y": p.y, "position.z": p.z,
+              "orientation.x": o.x, "orientation.y": o.y, "orientation.z": o.z, "orientation.w": o.w}
+    bad = [name for name, value in values.items() if not math.isfinite(value)]
+    if bad:
+        raise Rejected(f"{topic}: non-finite pose values (NaN/inf) in {bad}; {action}")
+    return GoalPose(stamp_to_ns(msg.header.stamp), np.array([p.x, p.y, p.z]), np.array([o.w, o.x, o.y, o.z]))
 
 
 class StampOrder:

@@ -14,6 +14,17 @@ older than ``watchdog_s`` the node applies the safe hold, gravity compensation p
 (tau = g(q) - hold_kd * qd), and says so once; it says once again when commands resume.
 Episodes restart by themselves at their end.
 
+Goals: any node may publish ``task/goal`` (PoseStamped in the frame ``world``) to move the
+task's target mid-episode. The goal is in force from the control step after the current state's
+(or from the step its header.stamp names, if later): the observation of that step shows it, so
+a replanning planner adapts at its next replanning step, and the rewards from that step on
+score it. The task decides what a pose may be (``Task.goal_from_pose``: box pushing within the
+context's x/y ranges on the table, yaw only; reach inside the goal box); the built-in switch of
+``box_pushing_goal_switch`` enters through the same ``PandaSim.set_goal``. A refused goal
+(NaN/inf, another frame, outside the task's range, after the episode's last step, no episode
+running) costs one throttled line and a count (``goals_refused`` in the stats); the episode
+keeps the goal in force.
+
 Either mode: a diverging simulation (NaN/inf or a MuJoCo warning) is reported, the episode ends
 with ``diverged = 1`` on task/reward, and the physics is reset to the episode's start.
 Services: sim/reset (context from the parameter ``reset_context``), sim/pause, sim/step.
@@ -32,7 +43,7 @@ from rosgraph_msgs.msg import Clock
 from trpl_ros.control import PDGravityController
 from trpl_ros.nodes import common, convert
 from trpl_ros.nodes.contract import joint_names
-from trpl_ros.sim.robot import load_models
+from trpl_ros.sim.robot import WORLD_FRAME, load_models
 from trpl_ros.sim.rollout import RolloutConfig
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import make_task
@@ -76,6 +87,7 @@ class SimNode(Node):
         self.hold_kd = kd
         self.safe_hold = PDGravityController(pin_model, np.zeros(7), kd)
         self.warn = convert.ThrottledLog(self.get_logger().warning)
+        self.info = convert.ThrottledLog(self.get_logger().info)
 
         self.episode = -1
         self.active = False          # an episode is running (lockstep: states are being answered)
@@ -90,7 +102,8 @@ class SimNode(Node):
         self.episode_context = None
         self.episode_return = 0.0
         self.cmd_order = convert.StampOrder()
-        self.stats = {"steps": 0, "resent": 0, "safe_hold_steps": 0, "diverged": 0}
+        self.stats = {"steps": 0, "resent": 0, "safe_hold_steps": 0, "diverged": 0,
+                      "goals_applied": 0, "goals_refused": 0}
         self.published_wall = np.zeros(256)   # wall time (monotonic s) state k went out, at k % 256
         self.rt_age_s: list[float] = []       # realtime: wall age of each applied command
         self.rt_missed = 0                    # realtime: ticks whose command answers an older state
@@ -103,6 +116,7 @@ class SimNode(Node):
         self.pub_rew = common.publisher(self, "task/reward")
         common.subscription(self, "joint_commands", self.on_command)
         common.subscription(self, "effort_controller/commands", self.on_effort_array)
+        common.subscription(self, "task/goal", self.on_goal)
         common.service(self, "sim/reset", self.on_reset)
         common.service(self, "sim/pause", self.on_pause)
         common.service(self, "sim/step", self.on_step)
@@ -242,6 +256,35 @@ class SimNode(Node):
                       "answer a state in lockstep; use joint_commands or mode:=realtime; command ignored")
             return
         self.cmd_tau, self.cmd_answers_ns = tau, self.sim.step_index * self.dt_ns
+
+    def on_goal(self, msg) -> None:
+        action = "goal ignored"
+        try:
+            pose = convert.read_goal_pose(msg, "task/goal", WORLD_FRAME, action)
+            if not self.active:
+                raise convert.Rejected(f"task/goal: no episode running (sim/reset starts one); {action}")
+            # Step k's observation is out: the earliest step that can show the goal is k + 1.
+            at_step = max(self.sim.step_index + 1, -(-pose.stamp_ns // self.dt_ns))
+            if at_step >= self.task.horizon:
+                raise convert.Rejected(
+                    f"task/goal: would hold from step {at_step} (header.stamp {pose.stamp_ns} ns, current step "
+                    f"{self.sim.step_index}), but episode {self.episode} ends after step {self.task.horizon - 1}; "
+                    f"{action}")
+            goal = self.sim.set_goal(pose.position, pose.quaternion, at_step)
+        except convert.Rejected as err:
+            self._refuse_goal(str(err))
+            return
+        except ValueError as err:
+            self._refuse_goal(f"task/goal: {err} (task {self.task.name}); {action}, episode {self.episode} "
+                              "keeps the goal in force")
+            return
+        self.stats["goals_applied"] += 1
+        self.info(f"task/goal: episode {self.episode}: goal {np.round(goal.pos, 6).tolist()} m, "
+                  f"(w, x, y, z) {np.round(goal.quat, 6).tolist()} in force from step {at_step}")
+
+    def _refuse_goal(self, line: str) -> None:
+        self.stats["goals_refused"] += 1
+        self.warn(line)
 
     # ---- stepping ------------------------------------------------------------------------
 

@@ -40,6 +40,10 @@ TAU_MAX = np.array([87.0] * 4 + [12.0] * 3)
 HOME_Q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 """Ready pose, [7] rad: elbow up, flange and rod pointing straight down."""
 
+WORLD_FRAME = "world"
+"""Name of MuJoCo's world frame (= the robot base frame) on topics: the ``frame_id`` a pose
+sent to the sim (``task/goal``) must carry."""
+
 ROD_TIP_SITE = "rod_tip"
 """Name of the rod-tip site in MuJoCo and of the matching frame in Pinocchio."""
 

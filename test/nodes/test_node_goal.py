@@ -1,0 +1,187 @@
+"""Issue 15 item 4: a goal change is a topic-level event. A goal published on ``task/goal`` by a
+process outside the stack moves the box target mid-episode exactly as ``PandaSim.set_goal`` does
+in-process, and bad goals are refused, counted, and change nothing.
+
+Lockstep determinism: the goal carries the step it holds from in header.stamp, and the probe
+publishes it while the sim is paused at t_0, so it is in force from step 20 whatever the DDS
+timing; the in-process reference sets the same goal while at step 19 (the node's "next control
+step" rule), and both episodes agree to 1e-9 (bit for bit in practice).
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from std_srvs.srv import SetBool, Trigger
+
+from nodes_stack import make_checkpoint, node_cmd, wait_ready
+from trpl_ros.cli.mp3_wiring import rollout_config
+from trpl_ros.control import PDGravityController
+from trpl_ros.learning.algorithms.mp3 import SegmentSampler
+from trpl_ros.learning.mp3_skill import load_skill
+from trpl_ros.nodes import convert
+from trpl_ros.nodes.contract import endpoint
+from trpl_ros.nodes.episode_record import decode_episode
+from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
+from trpl_ros.sim.robot import WORLD_FRAME
+from trpl_ros.sim.simulator import PandaSim
+from trpl_ros.sim.tasks import make_task
+from trpl_ros.sim.tasks.rewards import yaw_quaternion
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
+TASK = "box_pushing_dense"
+HORIZON = 60
+SEED = 7
+GOAL_STEP = 20
+GOAL_POS = np.array([0.35, -0.1, 0.0])
+GOAL_QUAT = yaw_quaternion(2.0)
+GOAL = slice(21, 24)   # goal position in a box-pushing observation
+GOAL_Q = slice(24, 28)  # goal quaternion
+
+
+def observed_goals(messages, episode):
+    """{k: (goal position [3], goal quaternion [4])} of the recorded task/observation of ``episode``."""
+    out = {}
+    for m in messages:
+        ep, k, data = convert.read_tagged_array(m, "task/observation", "", min_size=2)
+        if ep == episode:
+            obs = data[2:2 + int(data[1])]
+            out[k] = (obs[GOAL], obs[GOAL_Q])
+    return out
+
+
+def in_process_episode(skill, cfg, goal_step):
+    """The planner's episode run in-process step by step (``PandaSim.step``, the nodes' loop):
+    episode 0's generator, the planner's weight generator, and, when ``goal_step`` is given, the
+    goal set while the state at t_{goal_step - 1} is current."""
+    m = skill.meta
+    task = make_task(TASK, horizon=HORIZON)
+    sim = PandaSim(task)
+    sim.reset(rng=np.random.default_rng([SEED, 0]))
+    controller = PDGravityController(sim.pin_model, *rollout_config(cfg).gains(task))
+    sampler = SegmentSampler(skill.policy, HORIZON, skill.replan_every, m["append_phase"],
+                             torch.Generator().manual_seed(SEED))
+    q_b, qd_b = sim.state()
+    rewards, starts, k = [], [], 0
+    while k < HORIZON:
+        x = observation_with_desired(sim.observation()[None], q_b[None], qd_b[None], bool(m.get("observe_desired")))
+        steps = segment_length(k, skill.replan_every, HORIZON)
+        seg = plan_segment(skill.mp, sampler(x), k, q_b[None], qd_b[None], task, steps)
+        desired = seg.sampler(0)
+        for j in range(k, k + steps):
+            if goal_step is not None and j == goal_step - 1:
+                sim.set_goal(GOAL_POS, GOAL_QUAT, goal_step)
+            rewards.append(sim.step(controller.torque(*sim.state(), *desired.sample(task.step_time_s(j)))).reward)
+        q_b, qd_b = seg.positions[0, -1], seg.velocities[0, -1]
+        starts.append(k)
+        k += steps
+    rewards = np.array(rewards)
+    seg_returns = np.array([rewards[a:b].sum() for a, b in zip(starts, starts[1:] + [HORIZON])])
+    return sampler, rewards, seg_returns, sim.episode_metrics()
+
+
+def test_a_goal_published_mid_episode_moves_the_target_as_set_goal_does_in_process(
+        spawn, python, probe, tmp_path, repo_root):
+    ckpt = tmp_path / "policy.safetensors"
+    cfg = make_checkpoint(ckpt, repo_root, TASK, HORIZON)
+    overrides = {"horizon": HORIZON}
+    sim = spawn("sim", *node_cmd(python, "sim_node", task=TASK, task_overrides=overrides, auto_start=False))
+    ctrl = spawn("ctrl", *node_cmd(python, "controller_node", task=TASK, task_overrides=overrides,
+                                   require_trajectory=True))
+    p = probe()
+    records = p.record("learner/episodes")
+    observations = p.record("task/observation")
+    wait_ready(sim, ctrl)
+    p.call("sim/pause", SetBool.Request(data=True))
+    p.advertise("task/goal")
+    planner = spawn("planner", *node_cmd(python, "planner_node", policy_checkpoint=str(ckpt), episodes=1, seed=SEED))
+    assert p.spin_until(lambda: 0 in observed_goals(observations, 0), 30.0), planner.log() + sim.log()
+    dt_ns = make_task(TASK).control_dt_ns
+    p.publish("task/goal", convert.make_goal_pose(GOAL_POS, GOAL_QUAT, WORLD_FRAME, GOAL_STEP * dt_ns))
+    assert sim.wait_for_log(f"in force from step {GOAL_STEP}", 10.0), sim.log()
+    p.call("sim/pause", SetBool.Request(data=False))
+    assert p.spin_until(lambda: len(records) == 1, 60.0), planner.log() + sim.log()
+    tensors, meta = decode_episode(bytes(records[0].data))
+
+    # What the sim recorded: the first goal until step 19, the published one from step 20 on.
+    goals = observed_goals(observations, 0)
+    assert sorted(goals) == list(range(HORIZON))
+    first = goals[0]
+    for k, (pos, quat) in goals.items():
+        want = first if k < GOAL_STEP else (GOAL_POS, GOAL_QUAT)
+        assert np.array_equal(pos, want[0]) and np.array_equal(quat, want[1]), k
+    assert not np.array_equal(first[0], GOAL_POS)
+
+    skill = load_skill(ckpt)
+    sampler, step_rewards, seg_returns, metrics = in_process_episode(skill, cfg, GOAL_STEP)
+    assert meta["steps"] == HORIZON and not meta["diverged"] and tensors["segment_steps"].tolist() == [0, 25, 50]
+    np.testing.assert_array_equal(tensors["obs"].numpy(), torch.cat([r["obs"] for r in sampler.records]).numpy())
+    np.testing.assert_array_equal(tensors["actions"].numpy(), torch.cat([r["actions"] for r in sampler.records]).numpy())
+    np.testing.assert_allclose(tensors["segment_returns"].numpy(), seg_returns, rtol=1e-9, atol=0)
+    assert meta["episode_return"] == pytest.approx(metrics.episode_return, rel=1e-9, abs=0)
+    assert meta["final_position_error_m"] == pytest.approx(metrics.final_position_error_m, rel=1e-9, abs=0)
+    assert meta["final_rotation_error_rad"] == pytest.approx(metrics.final_rotation_error_rad, rel=1e-9, abs=0)
+    # The goal mattered: without it the same episode scores the same until step 19, then not.
+    _, unmoved, _, _ = in_process_episode(skill, cfg, None)
+    assert np.array_equal(unmoved[:GOAL_STEP], step_rewards[:GOAL_STEP])
+    assert np.all(unmoved[GOAL_STEP:] != step_rewards[GOAL_STEP:])
+    assert sim.alive() and ctrl.alive()
+
+
+def test_bad_goals_are_refused_counted_and_change_nothing(spawn, python, probe):
+    horizon = 30
+    sim = spawn("sim", *node_cmd(python, "sim_node", task=TASK, task_overrides={"horizon": horizon},
+                                 auto_start=False))
+    ctrl = spawn("ctrl", *node_cmd(python, "controller_node", task=TASK))
+    wait_ready(sim, ctrl)
+    p = probe()
+    observations = p.record("task/observation")
+    rewards = p.record("task/reward")
+    p.call("sim/pause", SetBool.Request(data=True))
+    episode = convert.parse_episode(p.call("sim/reset", Trigger.Request()).message, "sim/reset", "")
+    p.advertise("task/goal")
+    dt_ns = make_task(TASK).control_dt_ns
+
+    def goal(pos=GOAL_POS, quat=GOAL_QUAT, frame=WORLD_FRAME, stamp_ns=0):
+        return convert.make_goal_pose(pos, quat, frame, stamp_ns)
+
+    bad = [
+        (goal(pos=[math.nan, 0.0, 0.0]), "task/goal: non-finite pose values (NaN/inf) in ['position.x']; goal ignored"),
+        (goal(quat=[math.inf, 0.0, 0.0, 0.0]), "non-finite pose values (NaN/inf) in ['orientation.w']"),
+        (goal(frame="map"), "task/goal: expected header.frame_id 'world' (the sim's world frame), got 'map'"),
+        (goal(frame=""), "expected header.frame_id 'world' (the sim's world frame), got ''"),
+        (goal(pos=[1.2, 0.0, 0.0]), "x = 1.2 m outside the task's goal range [0.3, 0.6] m"),
+        (goal(pos=[0.4, 0.0, 0.2]), "z = 0.2 m, expected 0"),
+        (goal(quat=[0.0, 1.0, 0.0, 0.0]), "expected a turn about z only"),
+        (goal(stamp_ns=horizon * dt_ns), f"task/goal: would hold from step {horizon} (header.stamp "
+                                         f"{horizon * dt_ns} ns, current step 0), but episode {episode} ends after "
+                                         f"step {horizon - 1}; goal ignored"),
+    ]
+    for msg, line in bad:
+        p.publish("task/goal", msg)
+        assert sim.wait_for_log(line, 10.0), f"missing {line!r}:\n{sim.log()}"
+    for _ in range(5):  # a burst of the same bad goal: counted, said once
+        p.publish("task/goal", bad[0][0])
+    p.spin_for(0.3)
+
+    p.call("sim/pause", SetBool.Request(data=False))
+    assert p.spin_until(lambda: any(convert.read_tagged_array(m, "task/reward", "", min_size=6)[2][3]
+                                    for m in rewards), 30.0), sim.log()
+    goals = observed_goals(observations, episode)
+    assert sorted(goals) == list(range(horizon))
+    first = goals[0]
+    assert all(np.array_equal(g[0], first[0]) and np.array_equal(g[1], first[1]) for g in goals.values())
+    # After the episode's end a good goal is refused too: no episode to move.
+    p.publish("task/goal", goal())
+    assert sim.wait_for_log("task/goal: no episode running (sim/reset starts one); goal ignored", 10.0), sim.log()
+
+    sim.stop()  # the stats line is printed at shutdown
+    log = sim.log_path.read_text()
+    stats = json.loads(next(l for l in log.splitlines() if l.startswith("sim_node stats:"))[len("sim_node stats:"):])
+    assert stats["goals_refused"] == len(bad) + 5 + 1 and stats["goals_applied"] == 0
+    for _, line in bad:
+        assert log.count(line) == 1, f"{line!r} logged {log.count(line)} times"
+    assert endpoint("task/goal").fields["header.frame_id"]["value"] == WORLD_FRAME  # the schema says what the sim checks
+    assert ctrl.alive()
