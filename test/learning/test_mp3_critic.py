@@ -106,3 +106,12 @@ def test_normalizer_merges_once_per_iteration_and_recenters_the_old_policy(tmp_p
         torch.testing.assert_close(batch.log_probs, log_probs, rtol=1e-6, atol=1e-5)
     finally:
         trainer.close()
+
+
+def test_normalize_rewards_is_refused_with_the_option_that_works(tmp_path):
+    from trpl_ros.learning.config import ConfigError
+
+    cfg = load_mp3_config(CONFIGS / "mp3_box_pushing_dense.yaml", [
+        "task.num_workers=0", "algorithm.normalize_rewards=true", f"trainer.out_dir={tmp_path}"])
+    with pytest.raises(ConfigError, match="value.normalize_targets"):
+        MP3Trainer(cfg, make_rollouts, default_callbacks=False)

@@ -188,6 +188,9 @@ class MP3Trainer(MPEpisodesMixin):
         t, a = cfg.trainer, cfg.algorithm
         if a.surrogate not in ("ppo", "trpl"):
             raise ConfigError(f"algorithm.surrogate: expected 'ppo' or 'trpl', got {a.surrogate!r}")
+        if a.normalize_rewards:
+            raise ConfigError("algorithm.normalize_rewards: not used by MP3 (segment returns are not step "
+                              "rewards); set value.normalize_targets: true to fit the critic in standardized units")
         torch.set_num_threads(t.torch_threads)
         torch.manual_seed(cfg.seed)
         self.rollouts = make_rollouts(cfg)
