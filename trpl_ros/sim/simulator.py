@@ -189,9 +189,7 @@ class PandaSim:
         """
         rng = self._rng if rng is None else rng
         task = self.task
-        context = task.sample_context(rng) if context is None else task.check_context(context)
-        self.context = np.array(context, dtype=float)
-        planned = task.goal_schedule(self.context, rng)
+        self.context, planned = task.draw_episode(rng, context)
         self._schedule = GoalSchedule(planned.goals[:1])
         model, data = self.model, self.data
         mujoco.mj_resetData(model, data)

@@ -197,6 +197,13 @@ class Task:
         """The goals of an episode with this context (random switches drawn from ``rng``)."""
         raise NotImplementedError
 
+    def draw_episode(self, rng: np.random.Generator, context=None) -> tuple[np.ndarray, GoalSchedule]:
+        """The context (drawn from ``rng`` when None) and the goal schedule of one episode, drawn
+        in the order ``PandaSim.reset`` draws them: whoever replays a reset's random numbers
+        (a goal publisher outside the sim, a replay) gets the same goals from the same ``rng``."""
+        context = self.sample_context(rng) if context is None else self.check_context(context)
+        return np.array(context, dtype=float), self.goal_schedule(context, rng)
+
     def goal_from_pose(self, position, quaternion) -> Goal:
         """The goal a pose sets mid-episode (``PandaSim.set_goal``), or ValueError saying why not.
 
