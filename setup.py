@@ -28,6 +28,7 @@ CONSOLE_SCRIPTS = [
     "controller_node = trpl_ros.nodes.controller_node:main",
     "planner_node = trpl_ros.nodes.planner_node:main",
     "learner_node = trpl_ros.nodes.learner_node:main",
+    "goal_switch_node = trpl_ros.nodes.goal_switch_node:main",
     "bringup = trpl_ros.nodes.bringup:main",
 ]
 
@@ -35,7 +36,8 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
-    package_data={PACKAGE: ["sim/assets/*.xml", "sim/assets/**/*.xml"]},
+    # skills/: shipped skill checkpoints (trpl_ros.cli.goal_switch_eval.SHIPPED_SKILL)
+    package_data={PACKAGE: ["sim/assets/*.xml", "sim/assets/**/*.xml", "skills/*.safetensors"]},
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
