@@ -4,7 +4,9 @@
 - ``replay_final_state``: the state at t_T, which no topic carries (the sim goes idle after the
   last step), by replaying the recorded torques in an in-process ``PandaSim`` reset exactly as
   the sim node was (seed words [seed, i]); the replay's return must equal the node's;
-- the figures: learning curve, desired vs executed joints, rod-tip path in 3-D with the goal;
+- the figures: learning curve, desired vs executed joints (replanning instants and goal switches
+  marked), rod-tip path in 3-D with the goal, and for box pushing a top view per shown episode
+  (old and new goal, box and rod-tip paths, replanning instants on both);
 - an optional MuJoCo offscreen video (GIF), skipped with a reason where no OpenGL exists;
 - the markdown report that links everything.
 """
@@ -28,7 +30,11 @@ from trpl_ros.sim.robot import TAU_MAX, rod_tip_position  # noqa: E402
 # reach [20|21]: q, qd, rod tip, goal [, phase]; box pushing [28]: q, qd, box pos, box quat,
 # goal pos, goal quat.
 _GOAL_SLICE = {"reach": slice(17, 20), "box_pushing": slice(21, 24)}
+GOAL_QUAT_SLICE = slice(24, 28)  # box pushing only
 _BOX_SLICE = slice(14, 17)
+_BOX_POSE_SLICE = slice(14, 21)  # box position [3] and quaternion (w, x, y, z) [4]
+BOX_HALF_SIZE_M = 0.05
+"""Half the box's side in the plane (the 0.1 x 0.1 m base plate of the box_pushing scene)."""
 
 
 def _family(task_name: str) -> str:
@@ -46,6 +52,45 @@ def goal_positions(task_name: str, observations: np.ndarray) -> np.ndarray:
 def box_positions(task_name: str, observations: np.ndarray) -> np.ndarray | None:
     """Box position [T, 3] (m) at each step for box pushing, None for reach."""
     return np.asarray(observations)[:, _BOX_SLICE] if _family(task_name) == "box_pushing" else None
+
+
+def box_poses(observations: np.ndarray) -> np.ndarray:
+    """Box pose [T, 7] (position m, quaternion w, x, y, z) at each step of a box-pushing episode."""
+    return np.asarray(observations)[:, _BOX_POSE_SLICE]
+
+
+def goal_segments(task_name: str, observations: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray | None]]:
+    """The goals an episode's observations [T, obs_dim] show, in order: (first step k, position
+    [3] m, quaternion [4] or None for reach). A goal switch is an entry with k > 0."""
+    obs = np.asarray(observations)
+    pos = obs[:, _GOAL_SLICE[_family(task_name)]]
+    quat = obs[:, GOAL_QUAT_SLICE] if _family(task_name) == "box_pushing" else None
+    key = pos if quat is None else np.hstack([pos, quat])
+    starts = [0] + [k for k in range(1, len(obs)) if not np.array_equal(key[k], key[k - 1])]
+    return [(k, pos[k].copy(), None if quat is None else quat[k].copy()) for k in starts]
+
+
+def replan_steps(trace: EpisodeTrace) -> list[int]:
+    """Control steps k at which the planner started a segment (its replanning instants)."""
+    return [int(seg[0][0]) // int(trace.control_dt_ns) for seg in trace.segments]
+
+
+def goal_switch_check(task, trace: EpisodeTrace, seed: int) -> dict:
+    """The goals episode ``trace`` showed against the ones ``task`` draws for it in-process.
+
+    ``task``'s ``draw_episode`` from ``default_rng([seed, trace.index])`` (what ``PandaSim.reset``
+    of ``task`` draws: for ``box_pushing_goal_switch`` the context and the built-in switch).
+    Returns ``switch_steps`` (steps k > 0 at which the observed goal changed), ``expected_steps``
+    and ``goals_as_drawn`` (every observed goal and its first step equal the drawn schedule's).
+    """
+    _, schedule = task.draw_episode(np.random.default_rng([int(seed), int(trace.index)]))
+    seen = goal_segments(task.name, trace.observations)
+    expected = [(k, g) for k, g in zip(schedule.switch_steps, schedule.goals) if k < trace.steps]
+    same = len(seen) == len(expected) and all(
+        k == ke and np.array_equal(pos, g.pos) and (quat is None or np.array_equal(quat, g.quat))
+        for (k, pos, quat), (ke, g) in zip(seen, expected))
+    return {"switch_steps": [k for k, _, _ in seen[1:]], "expected_steps": [k for k, _ in expected[1:]],
+            "goals_as_drawn": bool(same)}
 
 
 def rod_tip_path(pin_model, q: np.ndarray) -> np.ndarray:
@@ -74,9 +119,12 @@ def policy_energy(pin_model, trace: EpisodeTrace) -> float:
 def replay_final_state(task, trace: EpisodeTrace, seed: int) -> dict:
     """Re-run the recorded torques in an in-process ``PandaSim`` reset with [seed, trace.index].
 
-    Returns ``final_q`` [7] (rad), ``final_position_error_m``, ``final_rotation_error_rad``,
-    ``episode_return``, ``success`` and ``max_abs_q_diff_rad`` (largest difference between
-    the replayed and the recorded joint positions; 0 when the sim node and the replay agree).
+    Returns ``final_q`` [7] (rad), ``final_box_pose`` [7] (position, quaternion; None without a
+    box), ``final_position_error_m``, ``final_rotation_error_rad``, ``episode_return``,
+    ``success`` and ``max_abs_q_diff_rad`` (largest difference between the replayed and the
+    recorded joint positions; 0 when the sim node and the replay agree). ``task`` decides the
+    goals: the skill's goal-switching task replays its built-in switch, so a node episode whose
+    switch came over ``task/goal`` agrees only if that goal was the built-in one.
     """
     from trpl_ros.sim.simulator import PandaSim
 
@@ -90,7 +138,9 @@ def replay_final_state(task, trace: EpisodeTrace, seed: int) -> dict:
         if out.terminated or out.truncated:
             break
     m = sim.episode_metrics()
-    return {"final_q": sim.state()[0].copy(), "final_position_error_m": float(m.final_position_error_m),
+    r = sim.readings()
+    box = None if r.box_pos is None else np.concatenate([r.box_pos, r.box_quat])
+    return {"final_q": sim.state()[0].copy(), "final_box_pose": box, "final_position_error_m": float(m.final_position_error_m),
             "final_rotation_error_rad": float(m.final_rotation_error_rad),
             "episode_return": float(m.episode_return), "success": bool(m.success), "max_abs_q_diff_rad": diff}
 
@@ -182,11 +232,148 @@ def plot_rod_tip_path(tip: np.ndarray, goal: np.ndarray, path: str | Path, box: 
     return path
 
 
+def _marker_lines(ax, times, color, label, **style):
+    for i, t in enumerate(times):
+        ax.axvline(t, color=color, label=label if i == 0 else None, **style)
+
+
+def plot_joints(times_s: np.ndarray, q_des: np.ndarray, q: np.ndarray, path: str | Path,
+                replan_times_s=(), switch_times_s=(), title: str = "") -> Path:
+    """One panel per joint: desired (dashed) and executed (solid) positions of one episode, the
+    replanning instants as grey vertical lines and goal switches as red dashed ones.
+
+    Parameters
+    ----------
+    times_s : array, shape [T + 1]
+        t_k, s.
+    q_des : array, shape [T, dof]
+        Desired positions the controller tracked at t_0 .. t_{T-1}, rad.
+    q : array, shape [T + 1, dof]
+        Measured positions at t_0 .. t_T, rad.
+    replan_times_s, switch_times_s : sequences of float, s
+    """
+    times_s, q_des, q = np.asarray(times_s), np.asarray(q_des), np.asarray(q)
+    if q.ndim != 2 or q.shape[0] != times_s.shape[0] or q_des.shape != (q.shape[0] - 1, q.shape[1]):
+        raise ValueError(f"times_s, q_des, q: expected shapes [T + 1], [T, dof], [T + 1, dof], got "
+                         f"{list(times_s.shape)}, {list(q_des.shape)}, {list(q.shape)}")
+    dof = q.shape[1]
+    fig, axes = plt.subplots(dof, 1, figsize=(8, 1.3 * dof + 1.3), sharex=True, layout="constrained")
+    axes = np.atleast_1d(axes)
+    dt = float(times_s[1] - times_s[0]) if times_s.size > 1 else 1.0
+    replan_label = "replanning (k = " + ", ".join(str(int(round(t / dt))) for t in replan_times_s) + ")"
+    switch_label = "goal switch (k = " + ", ".join(str(int(round(t / dt))) for t in switch_times_s) + ")"
+    for j, ax in enumerate(axes):
+        ax.plot(times_s[:-1], q_des[:, j], "--", color="tab:orange", lw=1.4, label="desired")
+        ax.plot(times_s, q[:, j], "-", color="tab:blue", lw=1.2, label="executed")
+        _marker_lines(ax, replan_times_s, "0.55", replan_label, lw=1.0)
+        _marker_lines(ax, switch_times_s, "tab:red", switch_label, lw=1.6, ls="--")
+        ax.set_ylabel(f"q{j + 1} [rad]")
+        ax.grid(alpha=0.25)
+    axes[-1].set_xlabel("t [s]")
+    axes[-1].set_xlim(times_s[0], times_s[-1])
+    top = axes[0].secondary_xaxis("top", functions=(lambda t: t / dt, lambda k: k * dt))
+    top.set_xlabel("control step k")
+    axes[-1].legend(loc="upper center", bbox_to_anchor=(0.5, -0.45), ncol=4, fontsize="small", frameon=False)
+    if title:
+        fig.suptitle(title, fontsize="medium")
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _yaw(quat) -> float:
+    """Yaw (rad) of a quaternion (w, x, y, z) that turns (almost) about z only."""
+    w, x, y, z = np.asarray(quat, dtype=float)
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _draw_box(ax, pos, quat, color, label, ls="-", lw=1.6, fill_alpha=0.0, zorder=2.0):
+    """The box's square outline (BOX_HALF_SIZE_M) at ``pos`` [>= 2] turned by the yaw of ``quat``,
+    with a nose from the centre to the middle of its +x side (the yaw the rotation error uses)."""
+    yaw = _yaw(quat)
+    c, s = math.cos(yaw), math.sin(yaw)
+    rot = np.array([[c, -s], [s, c]])
+    h = BOX_HALF_SIZE_M
+    corners = (rot @ np.array([[h, h], [-h, h], [-h, -h], [h, -h], [h, h]]).T).T + np.asarray(pos)[:2]
+    nose = np.vstack([pos[:2], pos[:2] + rot @ np.array([h, 0.0])])
+    if fill_alpha:
+        ax.fill(corners[:, 0], corners[:, 1], color=color, alpha=fill_alpha, lw=0, zorder=zorder)
+    ax.plot(corners[:, 0], corners[:, 1], ls, color=color, lw=lw, label=label, zorder=zorder)
+    ax.plot(nose[:, 0], nose[:, 1], "-", color=color, lw=lw, zorder=zorder)
+    ax.plot(*nose[1], "o", color=color, ms=3.5, zorder=zorder)
+
+
+def plot_top_view(box_pose: np.ndarray, tip: np.ndarray, goals: list, path: str | Path, replan=(),
+                  title: str = "") -> Path:
+    """Top view (x-y, world frame) of one box-pushing episode.
+
+    Parameters
+    ----------
+    box_pose : array, shape [T + 1, 7]
+        Box position (m) and quaternion (w, x, y, z) at t_0 .. t_T.
+    tip : array, shape [T + 1, 3]
+        Rod-tip positions, m.
+    goals : list of (k, position [3], quaternion [4])
+        The goals in force from step k on (``goal_segments``); the first is the episode's goal,
+        later ones are switches.
+    replan : sequence of int
+        Replanning steps, marked on both paths (with the goal-switch steps).
+    """
+    box_pose, tip = np.asarray(box_pose, dtype=float), np.asarray(tip, dtype=float)
+    if box_pose.ndim != 2 or box_pose.shape[1] != 7 or tip.shape != (box_pose.shape[0], 3):
+        raise ValueError(f"box_pose, tip: expected shapes [N, 7] and [N, 3], got {list(box_pose.shape)}, "
+                         f"{list(tip.shape)}")
+    fig, ax = plt.subplots(figsize=(7.2, 7.0))
+    goal_colors = ["tab:green", "tab:red", "tab:purple", "tab:olive"]
+    _draw_box(ax, box_pose[0, :3], box_pose[0, 3:], "0.6", "box at the start", ls=":", lw=1.2)
+    for i, (k, pos, quat) in enumerate(goals):
+        name = "goal" if len(goals) == 1 else ("old goal (k < %d)" % goals[1][0] if i == 0 else f"new goal (k >= {k})")
+        _draw_box(ax, pos, quat, goal_colors[i % len(goal_colors)], name, ls="--" if i < len(goals) - 1 else "-",
+                  lw=2.0, zorder=4.0)  # above the paths: the goals are what the paths are judged by
+    _draw_box(ax, box_pose[-1, :3], box_pose[-1, 3:], "tab:brown", "box at the end", fill_alpha=0.25, lw=1.4)
+    ax.plot(box_pose[:, 0], box_pose[:, 1], "-", color="tab:brown", lw=2.0, label="box path", zorder=3)
+    ax.plot(tip[:, 0], tip[:, 1], "-", color="tab:blue", lw=1.4, label="rod-tip path", zorder=3)
+    ax.plot(*tip[0, :2], "o", color="tab:blue", ms=5, zorder=4)
+    last = box_pose.shape[0] - 1
+    marks = sorted(set(int(k) for k in replan if 0 <= k <= last))
+    label = "replanning instant (k = " + ", ".join(map(str, marks)) + ")"
+    for i, k in enumerate(marks):
+        ax.plot(*box_pose[k, :2], "o", mfc="white", mec="tab:brown", mew=1.6, ms=8, zorder=5)
+        ax.plot(*tip[k, :2], "o", mfc="white", mec="tab:blue", mew=1.6, ms=8, zorder=5,
+                label=label if i == 0 else None)
+        ax.annotate(f"k={k}", tip[k, :2], xytext=(7, 3), textcoords="offset points", fontsize=8, zorder=6)
+    for i, (k, _, _) in enumerate(goals[1:]):
+        if k <= last:
+            ax.plot(*box_pose[k, :2], "D", color="tab:red", ms=6, zorder=6)
+            ax.plot(*tip[k, :2], "D", color="tab:red", ms=6, zorder=6, label=f"goal switch (k = {k})" if i == 0 else None)
+            ax.annotate(f"switch k={k}", tip[k, :2], xytext=(-7, -3), textcoords="offset points", fontsize=8,
+                        color="tab:red", ha="right", va="top", zorder=6)
+    pts = np.vstack([box_pose[:, :2], tip[:, :2]] + [np.asarray(g[1])[None, :2] for g in goals])
+    lo, hi = pts.min(0) - BOX_HALF_SIZE_M - 0.04, pts.max(0) + BOX_HALF_SIZE_M + 0.04
+    centre, half = (lo + hi) / 2, float((hi - lo).max()) / 2
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m] (world = robot base)")
+    ax.set_ylabel("y [m]")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, fontsize="small", frameon=False)
+    ax.set_title(title, fontsize="medium")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def render_video(task, q: np.ndarray, goal: np.ndarray, path: str | Path, box_pose: np.ndarray | None = None,
-                 fps: float = 25.0, size=(320, 400)) -> tuple[Path | None, str]:
+                 fps: float = 25.0, size=(320, 400), goal_quat: np.ndarray | None = None) -> tuple[Path | None, str]:
     """Render joint positions q [N, 7] (rad, one row per control step) as a GIF with MuJoCo's
-    offscreen renderer; ``goal`` [3] m moves the goal marker, ``box_pose`` [N, 7] (pos, quat)
-    the box. Returns (path, "") or (None, reason) when rendering is unavailable (no OpenGL)."""
+    offscreen renderer; ``goal`` [3] or [M, 3] m (the goal in force per step: a switch moves the
+    marker) and ``goal_quat`` [M, 4] place the goal marker, ``box_pose`` [N, 7] (pos, quat) the
+    box; rows past M (or N) repeat the last. Returns (path, "") or (None, reason) when rendering
+    is unavailable (no OpenGL)."""
     try:
         import imageio.v2 as imageio
         import mujoco
@@ -203,9 +390,12 @@ def render_video(task, q: np.ndarray, goal: np.ndarray, path: str | Path, box_po
     camera.distance, camera.azimuth, camera.elevation = 1.6, 135.0, -25.0
     every = max(1, round(1.0 / (fps * task.control_dt_s)))
     frames = []
-    if model.nmocap:
-        data.mocap_pos[0] = np.asarray(goal, dtype=float)
+    goal = np.atleast_2d(np.asarray(goal, dtype=float))
     for k in range(0, len(q), every):
+        if model.nmocap:
+            data.mocap_pos[0] = goal[min(k, len(goal) - 1)]
+            if goal_quat is not None:
+                data.mocap_quat[0] = goal_quat[min(k, len(goal_quat) - 1)]
         data.qpos[:7] = q[k]
         if box_pose is not None and model.nq >= 14:
             data.qpos[7:14] = box_pose[min(k, len(box_pose) - 1)]
@@ -245,8 +435,9 @@ def _fmt(v) -> str:
 
 def _video_main(argv: list[str]) -> int:
     """``python -m trpl_ros.cli.artifacts video FRAMES.npz TASK OVERRIDES_JSON OUT.gif``: render
-    saved joint positions (``q`` [N, 7], ``goal`` [3], optional ``box_pose`` [N, 7]); exit 0 with
-    the GIF written, 3 with the reason on stdout when rendering is unavailable."""
+    saved joint positions (``q`` [N, 7], ``goal`` [3] or [M, 3], optional ``box_pose`` [N, 7] and
+    ``goal_quat`` [M, 4]); exit 0 with the GIF written, 3 with the reason on stdout when rendering
+    is unavailable."""
     import json
     import sys
 
@@ -258,7 +449,8 @@ def _video_main(argv: list[str]) -> int:
     data = np.load(argv[1])
     task = make_task(argv[2], **json.loads(argv[3]))
     path, why = render_video(task, data["q"], data["goal"], argv[4],
-                             box_pose=data["box_pose"] if "box_pose" in data else None)
+                             box_pose=data["box_pose"] if "box_pose" in data else None,
+                             goal_quat=data["goal_quat"] if "goal_quat" in data else None)
     if path is None:
         print(why)
         return 3

@@ -2,7 +2,7 @@
 
     python -m trpl_ros.cli.demo [--task reach] [--episodes 20] [--stacks 1] [--iterations N]
                                 [--out DIR] [--train-via learner|inprocess] [--checkpoint PATH]
-                                [--no-video] [--set KEY=VALUE ...]
+                                [--[no-]goal-from-topic] [--no-video] [--set KEY=VALUE ...]
 
 1. Training: ``learner_node`` (separate process) trains the demo config's experiment with local
    rollouts and publishes ``learner/metrics`` after every update; the demo draws a progress bar
@@ -10,9 +10,13 @@
    instead; ``--checkpoint`` skips training.
 2. Evaluation: per stack (``/`` for one, ``/env0``, ``/env1``, ... for several) sim_node +
    controller_node + planner_node run in lockstep, the planner in deterministic mode with the
-   trained checkpoint. The demo records every stack's topics while the episodes run.
+   trained checkpoint. The demo records every stack's topics while the episodes run. For a
+   goal-switching skill (``box_pushing_goal_switch``) the switch is a topic-level event by default
+   (``--goal-from-topic``): the sims run ``box_pushing_dense`` and goal_switch_node, a separate
+   process per stack, publishes the built-in switch's goal on ``task/goal`` for step 20.
 3. Artifacts in the run folder (default ``runs/demo-<timestamp>/``): the checkpoint, the learning
-   curve, desired vs executed joints of one episode, the rod-tip path in 3-D with the goal, an
+   curve, desired vs executed joints of one episode (replanning instants and goal switch marked),
+   the rod-tip path in 3-D with the goal, for box pushing a top view per shown episode, an
    optional MuJoCo GIF, the episodes as a rosbag2 MCAP bag, ``summary.json`` and ``report.md``.
 
 ROS processes run inside the loopback-only sandbox: started outside it, the demo re-executes
@@ -96,14 +100,40 @@ def _node_name(ns: str, node: str) -> str:
     return f"/{node}" if ns == "/" else f"{ns}/{node}"
 
 
+TOPIC_GOAL_BASE_TASK = {"box_pushing_goal_switch": "box_pushing_dense"}
+"""Goal-switching task -> the task its sim runs when the switch arrives over ``task/goal``: the
+same reward and contexts without a switch of its own (goal_switch_node plays it)."""
+
+
+def goal_from_topic_default(task: str) -> bool:
+    """``--goal-from-topic`` unless given: on for a skill of a goal-switching task."""
+    return task in TOPIC_GOAL_BASE_TASK
+
+
 def node_parameters(skill_meta: dict, checkpoint: Path, namespaces: list[str], episodes: list[int],
-                    eval_seed: int) -> dict:
-    """``ros__parameters`` of every evaluation node, keyed by its full name (``/env0/sim_node``)."""
+                    eval_seed: int, goal_from_topic: bool = False) -> dict:
+    """``ros__parameters`` of every evaluation node, keyed by its full name (``/env0/sim_node``).
+
+    ``goal_from_topic``: the sims run the base task (``TOPIC_GOAL_BASE_TASK``) and one
+    goal_switch_node per stack publishes the skill task's switch on ``task/goal``.
+    """
     task, overrides = skill_meta["task"], json.dumps(skill_meta["task_overrides"])
+    sim_task = task
+    if goal_from_topic:
+        if task not in TOPIC_GOAL_BASE_TASK:
+            raise ValueError(f"--goal-from-topic: the skill's task {task!r} has no goal switch to publish "
+                             f"(goal-switching tasks: {sorted(TOPIC_GOAL_BASE_TASK)})")
+        sim_task = TOPIC_GOAL_BASE_TASK[task]
     params = {}
     for s, (ns, n) in enumerate(zip(namespaces, episodes)):
         params[_node_name(ns, "sim_node")] = {"ros__parameters": {
-            "task": task, "task_overrides": overrides, "mode": "lockstep", "auto_start": False, "seed": eval_seed + s}}
+            "task": sim_task, "task_overrides": overrides, "mode": "lockstep", "auto_start": False,
+            "seed": eval_seed + s}}
+        if goal_from_topic:
+            params[_node_name(ns, "goal_switch_node")] = {"ros__parameters": {
+                "task": task, "task_overrides": overrides, "hold_until_delivered": True,
+                # the sim and the demo's recorder
+                "min_goal_subscribers": 2}}
         params[_node_name(ns, "controller_node")] = {"ros__parameters": {
             "task": task, "task_overrides": overrides, "gains": "task", "require_trajectory": True,
             "publish_diagnostics": True}}
@@ -331,7 +361,8 @@ def train_with_learner(experiment: Path, overrides: list[str], run_dir: Path, ti
 
 STAGE_TOPICS = (("joint_states", "task/observation", "task/reward", "joint_commands", "controller/desired_state"),
                 ("planner/joint_trajectory",))
-"""Topics the recorder must hear after each start stage: sim + controller, then the planner."""
+"""Topics the recorder must hear after each start stage: sim + controller (+ goal_switch_node,
+whose ``task/goal`` joins stage 0), then the planner."""
 PEER_DISCOVERY_MARGIN_S = 1.5
 """Extra time for the sim's and controller's publishers to match the recorder's subscriptions."""
 WARMUP_EPISODES = 2
@@ -353,7 +384,7 @@ class TopicRecorder:
     TOPICS = ("joint_states", "joint_commands", "controller/desired_state", "task/observation", "task/reward",
               "planner/joint_trajectory")
 
-    def __init__(self, namespaces: list[str]):
+    def __init__(self, namespaces: list[str], goals: bool = False):
         import rclpy
 
         from trpl_ros.nodes.contract import endpoint, joint_names
@@ -361,11 +392,11 @@ class TopicRecorder:
         self.node = rclpy.create_node("demo_recorder")
         self.names = joint_names()
         self.data = {ns: {"states": {}, "commands": {}, "desired": {}, "obs": {}, "rewards": {}, "segments": {},
-                          "records": []} for ns in namespaces}
+                          "records": [], "goals": []} for ns in namespaces}
         self.rejected = 0
         self.subs = []
         for ns in namespaces:
-            for topic in self.TOPICS:
+            for topic in self.TOPICS + (("task/goal",) if goals else ()):
                 ep = endpoint(topic)
                 qos = ep.qos.profile()
                 qos.depth = 100_000  # keep up with a lockstep stack even when this process lags
@@ -417,6 +448,10 @@ class TopicRecorder:
             elif topic == "planner/joint_trajectory":
                 seg = convert.read_trajectory(msg, topic, self.names)
                 d["segments"].setdefault(seg.episode, []).append(seg)
+            elif topic == "task/goal":
+                from trpl_ros.sim.robot import WORLD_FRAME
+
+                d["goals"].append(convert.read_goal_pose(msg, topic, WORLD_FRAME, "not recorded"))
             else:
                 _, meta = decode_episode(bytes(msg.data))
                 source = meta.get("source") or "/"
@@ -451,18 +486,25 @@ class TopicRecorder:
 
 
 def evaluate_through_nodes(checkpoint: Path, namespaces: list[str], episodes: list[int], eval_seed: int,
-                           run_dir: Path, timeout_s: float, log=print):
-    """Run the evaluation stacks, record them, and return (traces per stack, wall time s)."""
+                           run_dir: Path, timeout_s: float, log=print, goal_from_topic: bool = False):
+    """Run the evaluation stacks, record them, and return (traces per stack, wall time s).
+
+    ``goal_from_topic``: each stack also runs goal_switch_node, which publishes the skill task's
+    goal switch on ``task/goal`` while the sim runs the base task (``node_parameters``).
+    """
     import rclpy
 
     from trpl_ros.learning.checkpoint import read_meta
 
     skill = read_meta(checkpoint)["skill"]
-    params = node_parameters(skill, checkpoint, namespaces, episodes, eval_seed)
+    params = node_parameters(skill, checkpoint, namespaces, episodes, eval_seed, goal_from_topic)
     params_file = run_dir / "eval_nodes.yaml"
     params_file.write_text(yaml.safe_dump(params, sort_keys=False))
     children = Children(run_dir / "logs")
-    recorder = TopicRecorder(namespaces)
+    recorder = TopicRecorder(namespaces, goals=goal_from_topic)
+    stages = ((("sim_node", "controller_node") + (("goal_switch_node",) if goal_from_topic else ()),
+               STAGE_TOPICS[0] + (("task/goal",) if goal_from_topic else ())),
+              (("planner_node",), STAGE_TOPICS[1]))
     t0 = time.perf_counter()
     try:
         # Start order against DDS discovery races: a message published before the publisher has
@@ -470,11 +512,12 @@ def evaluate_through_nodes(checkpoint: Path, namespaces: list[str], episodes: li
         # first; once the recorder hears them, plus a margin for the publishers' side of the
         # match, the planners, whose first reset starts the episodes. Each planner's first episodes
         # are a warm-up that is not scored: it absorbs the planner's own publishers matching late.
-        for stage, nodes in enumerate((("sim_node", "controller_node"), ("planner_node",))):
+        # A goal_switch_node holds each sim at step 0 of every episode until its goal is delivered.
+        for stage, (nodes, topics) in enumerate(stages):
             for ns in namespaces:
                 for node in nodes:
                     children.start(_node_name(ns, node).strip("/"), _node_argv(ns, node, params_file))
-            recorder.wait_matched(STAGE_TOPICS[stage], children, timeout_s=60.0)
+            recorder.wait_matched(topics, children, timeout_s=60.0)
             if stage == 0:
                 _spin_for(recorder.node, PEER_DISCOVERY_MARGIN_S)
         bar = Progress(sum(episodes), f"evaluation through the nodes ({len(namespaces)} stack"
@@ -519,8 +562,12 @@ def evaluate_through_nodes(checkpoint: Path, namespaces: list[str], episodes: li
 
 # ----------------------------------------------------------------------------------- artifacts
 
+SHOWN_EPISODES = 4
+"""Box pushing: top views of the first this many evaluation episodes."""
+
+
 def write_artifacts(run_dir: Path, checkpoint: Path, traces: dict, rows: list[dict], eval_seed: int,
-                    namespaces: list[str], video: bool, notes: list[str]) -> dict:
+                    namespaces: list[str], video: bool, notes: list[str], goal_from_topic: bool = False) -> dict:
     """Figures, bag, video, per-episode table; returns the summary figures."""
     from trpl_ros.cli import artifacts as art
     from trpl_ros.cli.recording import write_bag
@@ -530,43 +577,72 @@ def write_artifacts(run_dir: Path, checkpoint: Path, traces: dict, rows: list[di
 
     skill = read_meta(checkpoint)["skill"]
     task = make_task(skill["task"], **skill["task_overrides"])
+    boxed = task.name.startswith("box_pushing")
     pin_model = load_models("arm")[1]
-    figures, flat, tips, goals, finals = [], [], [], [], []
+    figures, flat, tips, goals, finals, boxes = [], [], [], [], [], []
     mismatch = 0.0
     for s, ns in enumerate(namespaces):
         for trace in traces[ns]:
+            # The skill's task: for a goal switch over task/goal this replays the built-in switch,
+            # so a difference here would show a published goal other than the built-in one.
             replay = art.replay_final_state(task, trace, eval_seed + s)
+            check = art.goal_switch_check(task, trace, eval_seed + s)
             mismatch = max(mismatch, abs(replay["episode_return"] - trace.episode_return)
                            / max(1.0, abs(trace.episode_return)), replay["max_abs_q_diff_rad"])
             q_all = np.vstack([trace.q, replay["final_q"][None]])
             tips.append(art.rod_tip_path(pin_model, q_all))
             goals.append(art.goal_positions(task.name, trace.observations))
+            boxes.append(np.vstack([art.box_poses(trace.observations), replay["final_box_pose"][None]])
+                         if boxed else None)
             finals.append(q_all)
             flat.append(trace)
             figures.append({"stack": ns, "episode": trace.index, "success": trace.success, "diverged": trace.diverged,
                             "episode_return": trace.episode_return, "energy": art.policy_energy(pin_model, trace),
                             "final_position_error_m": replay["final_position_error_m"],
-                            "final_rotation_error_rad": replay["final_rotation_error_rad"], "steps": trace.steps})
+                            "final_rotation_error_rad": replay["final_rotation_error_rad"], "steps": trace.steps,
+                            "goal_switch_steps": check["switch_steps"], "goals_as_drawn": check["goals_as_drawn"]})
     k = skill.get("replan_every")
     method = "MP3-BB" if k is None else f"MP3 (replanning every {k} steps)"
     summary = {"method": method, "task": task.name, **art.summarize(figures), "stacks": len(namespaces)}
+    switching = bool(getattr(task, "goal_switch", False))
+    if switching:
+        on_time = sum(f["goals_as_drawn"] for f in figures)
+        summary["goal_switch"] = (f"task/goal from goal_switch_node (a separate process), for step {task.switch_step}"
+                                  if goal_from_topic else f"built into the sim's task (step {task.switch_step})")
+        summary["episodes_with_the_drawn_switch"] = f"{on_time}/{len(figures)}"
+        notes.append(f"Goal switch: {summary['goal_switch']}; the sim ran "
+                     f"{TOPIC_GOAL_BASE_TASK[task.name] if goal_from_topic else task.name}. In {on_time} of "
+                     f"{len(figures)} episodes the observed goals (old until step {task.switch_step - 1}, new from "
+                     f"step {task.switch_step}) are exactly those {task.name} draws in-process for the same reset "
+                     "seed, so the episodes are comparable with the built-in switch.")
     notes.append(f"Final errors come from replaying each episode's recorded joint_commands in an in-process "
                  f"PandaSim reset like the sim node (no topic carries the state after the last step); "
-                 f"largest replay-vs-node difference (return, relative; joint positions, rad): {mismatch:.2g}.")
+                 f"largest replay-vs-node difference (return, relative; joint positions, rad): {mismatch:.2g}"
+                 f"{f' (the replay runs {task.name} with its built-in switch)' if switching and goal_from_topic else ''}.")
     summary["replay_max_difference"] = mismatch
     files = {"checkpoint": checkpoint.name}
     first, dt_s = flat[0], task.control_dt_s
-    times_s = np.arange(first.steps + 1) * dt_s
-    starts_s = np.array([seg[0][0] for seg in first.segments]) * 1e-9
-    from trpl_ros.learning.plots import plot_desired_vs_executed
 
-    title = f"{task.name}: episode {first.index} of stack {first.source} ({'success' if first.success else 'failure'})"
-    plot_desired_vs_executed(times_s, first.q_des, finals[0], run_dir / "joints.png", replan_times_s=starts_s,
-                             title=title)
+    def title_of(i):
+        tr = flat[i]
+        return (f"{task.name}: episode {tr.index} of stack {tr.source} ({'success' if tr.success else 'failure'}, "
+                f"final error {figures[i]['final_position_error_m'] * 100:.1f} cm)")
+
+    times_s = np.arange(first.steps + 1) * dt_s
+    starts_s = np.array(art.replan_steps(first)) * dt_s
+    art.plot_joints(times_s, first.q_des, finals[0], run_dir / "joints.png", replan_times_s=starts_s,
+                    switch_times_s=np.array(figures[0]["goal_switch_steps"]) * dt_s, title=title_of(0))
     files["desired vs executed joints"] = "joints.png"
     art.plot_rod_tip_path(tips[0], goals[0], run_dir / "rod_tip_path.png",
-                          box=art.box_positions(task.name, first.observations), title=title)
+                          box=art.box_positions(task.name, first.observations), title=title_of(0))
     files["rod-tip path with the goal"] = "rod_tip_path.png"
+    if boxed:
+        for i, tr in enumerate(flat[:SHOWN_EPISODES]):
+            stack = "" if tr.source == "/" else tr.source.strip("/") + "_"
+            name = f"top_view_{stack}ep{tr.index}.png"
+            art.plot_top_view(boxes[i], tips[i], art.goal_segments(task.name, tr.observations), run_dir / name,
+                              replan=art.replan_steps(tr), title=title_of(i))
+            files[f"top view, episode {tr.index}{f' of {tr.source}' if stack else ''}"] = name
     if rows:
         art.plot_learning_curve(rows, run_dir / "learning_curve.png", title=f"{method} on {task.name}")
         files["learning curve"] = "learning_curve.png"
@@ -574,11 +650,11 @@ def write_artifacts(run_dir: Path, checkpoint: Path, traces: dict, rows: list[di
     bag = write_bag(run_dir / "episodes_bag", flat, sim_episodes=[t.index for t in flat], rod_tips=tips, goals=goals)
     files["evaluation episodes (rosbag2, MCAP)"] = str(bag.relative_to(run_dir))
     if video:
-        box_pose = first.observations[:, 14:21] if task.name.startswith("box_pushing") else None
         # In a child process: the GL backend must be chosen before MuJoCo is imported, and a GL
         # failure must not take the demo down.
         frames = run_dir / "episode_frames.npz"
-        np.savez(frames, q=finals[0], goal=goals[0][-1], **({} if box_pose is None else {"box_pose": box_pose}))
+        np.savez(frames, q=finals[0], goal=goals[0], **({} if not boxed else {
+            "box_pose": boxes[0], "goal_quat": first.observations[:, art.GOAL_QUAT_SLICE]}))
         done = subprocess.run([sys.executable, "-m", "trpl_ros.cli.artifacts", "video", str(frames), task.name,
                                json.dumps(skill["task_overrides"]), str(run_dir / "episode.gif")],
                               env=_gl_env(), capture_output=True, text=True, timeout=300)
@@ -613,7 +689,8 @@ def print_summary(summary: dict, namespaces: list[str]) -> None:
     stacks = f"{len(namespaces)} stack{'s' if len(namespaces) > 1 else ''}"
     lines = [
         f"trpl_ros demo: {summary['method']} on {summary['task']}, {n} evaluation episodes through sim_node + controller_node + "
-        f"planner_node (lockstep, {stacks})",
+        f"planner_node{' + goal_switch_node' if summary.get('goal_switch', '').startswith('task/goal') else ''} "
+        f"(lockstep, {stacks})",
         f"  success rate      {summary['success_rate']:.2f} ({ok}/{n})",
         f"  mean final error  {summary['mean_final_error_m'] * 1e3:.1f} mm",
         f"  mean energy       {summary['mean_energy']:.1f} N^2 m^2 (sum over steps of |tau - g(q)|^2)",
@@ -624,6 +701,9 @@ def print_summary(summary: dict, namespaces: list[str]) -> None:
         f"  wall time         {summary['wall_time_s']:.0f} s",
         f"  artifacts         {summary['run_folder']}/ (report.md)",
     ]
+    if "goal_switch" in summary:
+        lines.insert(2, f"  goal switch       {summary['goal_switch']}; drawn switch seen in "
+                        f"{summary['episodes_with_the_drawn_switch']} episodes")
     print("\n".join(lines), flush=True)
 
 
@@ -643,6 +723,11 @@ def _parser() -> argparse.ArgumentParser:
                     help="learner_node episodes: local (in-process rollouts, fast; default) or topic (from the "
                          "--stacks sim+controller+planner stacks over /learner/episodes; slow, lockstep)")
     ap.add_argument("--checkpoint", type=Path, help="skip training and evaluate this MP3 checkpoint")
+    ap.add_argument("--goal-from-topic", action=argparse.BooleanOptionalAction, default=None,
+                    help="goal-switching skills: the sims run the base task (box_pushing_dense) and "
+                         "goal_switch_node, a separate process, publishes the switch on task/goal for step 20 "
+                         "(the built-in switch's draw); --no-goal-from-topic leaves the switch inside the sim. "
+                         "Default: on for a box_pushing_goal_switch skill")
     ap.add_argument("--no-video", action="store_true", help="skip the MuJoCo offscreen GIF")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="override an experiment value, e.g. --set algorithm.lr=1e-4 (repeatable)")
@@ -720,10 +805,14 @@ def main(argv: list[str] | None = None) -> int:
         checkpoint = run_dir / "checkpoint.safetensors"
         if source.resolve() != checkpoint:
             shutil.copyfile(source, checkpoint)
+        from trpl_ros.learning.checkpoint import read_meta
+
+        skill_task = read_meta(checkpoint)["skill"]["task"]
+        goal_from_topic = goal_from_topic_default(skill_task) if args.goal_from_topic is None else args.goal_from_topic
         traces, eval_s = evaluate_through_nodes(checkpoint, namespaces, episodes, demo.eval_seed, run_dir,
-                                                demo.eval_timeout_s)
+                                                demo.eval_timeout_s, goal_from_topic=goal_from_topic)
         summary = write_artifacts(run_dir, checkpoint, traces, rows, demo.eval_seed, namespaces,
-                                  video=not args.no_video, notes=notes)
+                                  video=not args.no_video, notes=notes, goal_from_topic=goal_from_topic)
     except (ConfigError, CheckpointError, ValueError, RuntimeError) as err:
         print(f"demo: error: {err}", file=sys.stderr)
         return 2
