@@ -33,9 +33,11 @@ def wait_ready(*procs, timeout_s: float = 30.0) -> None:
         assert proc.wait_for_log(f"{name} ready", timeout_s), proc.log()
 
 
-def make_checkpoint(path, repo_root, task: str = "box_pushing_dense", horizon: int = 60):
+def make_checkpoint(path, repo_root, task: str = "box_pushing_dense", horizon: int = 60,
+                    samples_per_iteration: int = 6):
     """Save an untrained MP3 box-pushing policy (the dense experiment on ``task``, seed 3) to
-    ``path``; returns its experiment config (what the in-process reference rolls out with)."""
+    ``path``; returns its experiment config (what the in-process reference rolls out with).
+    ``samples_per_iteration`` must be a multiple of the segments per episode (ceil(horizon / 25))."""
     from trpl_ros.cli.mp3_wiring import rollout_config
     from trpl_ros.learning.mp3_config import load_mp3_config
     from trpl_ros.learning.mp3_trainer import MP3Trainer
@@ -44,7 +46,7 @@ def make_checkpoint(path, repo_root, task: str = "box_pushing_dense", horizon: i
     cfg = load_mp3_config(repo_root / "config/experiments/mp3_box_pushing_dense.yaml", [
         f"task.name={task}", "task.num_workers=0", f"task.overrides={{horizon: {horizon}}}",
         "trainer.tensorboard=false", "trainer.progress_bar=false", f"trainer.out_dir={path.parent}", "seed=3",
-        "trainer.samples_per_iteration=6"])
+        f"trainer.samples_per_iteration={samples_per_iteration}"])
     trainer = MP3Trainer(cfg, lambda c: RolloutPool(rollout_config(c), num_workers=0), default_callbacks=False)
     try:
         trainer.save(path)
