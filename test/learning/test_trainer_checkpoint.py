@@ -84,8 +84,8 @@ def test_corrupt_foreign_and_mismatched_checkpoints_fail_in_one_line(tmp_path):
     garbage.write_bytes(b"\x00" * 64)
     foreign = tmp_path / "foreign.safetensors"
     save_file({"w": torch.zeros(2)}, str(foreign), metadata={"format": "pt"})
-    other_format = save_checkpoint(tmp_path / "other.safetensors", {"w": torch.zeros(2)}, {})
-    other_format.write_bytes(other_format.read_bytes().replace(b"trpl_ros.checkpoint/1", b"trpl_ros.checkpoint/9"))
+    other_format = tmp_path / "other.safetensors"  # (editing a sealed file's tag would read as corrupt)
+    save_file({"w": torch.zeros(2)}, str(other_format), metadata={"trpl_ros": '{"format": "trpl_ros.checkpoint/9"}'})
     for path, message in ((tmp_path / "missing.safetensors", "no such file"), (damaged, "damaged|readable"),
                           (garbage, "not a readable safetensors"), (foreign, "not a trpl_ros checkpoint"),
                           (other_format, "foreign format")):

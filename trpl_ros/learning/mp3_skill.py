@@ -16,7 +16,6 @@ the same bytes as they travel on ``/learner/policy``.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,11 +23,10 @@ from typing import Any, Optional
 
 import numpy as np
 import torch
-from safetensors.torch import load as load_tensor_bytes
 from safetensors.torch import save as save_tensor_bytes
 
-import trpl_ros
-from trpl_ros.learning.checkpoint import FORMAT, CheckpointError, load_checkpoint, load_module
+from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_from_bytes, load_checkpoint, load_module,
+                                          sealed_header)
 from trpl_ros.learning.mp import ProDMP, ProMP
 from trpl_ros.learning.mp3_config import MP_TYPES, MPConfig
 from trpl_ros.learning.policy import GaussianPolicy
@@ -203,35 +201,16 @@ def skill_from_parts(tensors: dict[str, torch.Tensor], meta: dict[str, Any], whe
 
 def skill_bytes(policy: GaussianPolicy, meta: dict[str, Any]) -> bytes:
     """The ``/learner/policy`` payload: safetensors bytes of ``policy/*`` with the checkpoint's
-    JSON metadata (``meta`` must hold ``skill``) under the header key ``trpl_ros``."""
-    full = {**meta, "format": FORMAT, "version": trpl_ros.__version__}
+    JSON metadata (``meta`` must hold ``skill``) under the header key ``trpl_ros``, sealed with
+    SHA-256 digests like a checkpoint (``checkpoint.sealed_header``) so a damaged one is refused."""
     tensors = {f"policy/{k}": v.detach().contiguous().cpu() for k, v in policy.state_dict().items()}
-    return save_tensor_bytes(tensors, metadata={"trpl_ros": json.dumps(full)})
-
-
-def _meta_from_bytes(data: bytes) -> dict:
-    # safetensors layout: u64 little-endian header length, then the JSON header.
-    if len(data) < 8:
-        raise CheckpointError("payload: too short for a safetensors header")
-    n = int.from_bytes(data[:8], "little")
-    try:
-        header = json.loads(data[8:8 + n])
-        meta = json.loads(header["__metadata__"]["trpl_ros"])
-    except (ValueError, KeyError, TypeError):
-        raise CheckpointError("payload: not a trpl_ros safetensors payload (no 'trpl_ros' metadata)") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise CheckpointError(f"payload: foreign format, expected {FORMAT!r}")
-    return meta
+    return save_tensor_bytes(tensors, metadata=sealed_header(tensors, meta))
 
 
 def load_skill(source: str | Path | bytes) -> Skill:
-    """The skill in a checkpoint file (path) or a ``/learner/policy`` payload (bytes)."""
+    """The skill in a checkpoint file (path) or a ``/learner/policy`` payload (bytes); a missing,
+    truncated, corrupt (digest mismatch) or foreign source is a one-line ``CheckpointError``."""
     if isinstance(source, (bytes, bytearray)):
-        meta = _meta_from_bytes(bytes(source))
-        try:
-            tensors = load_tensor_bytes(bytes(source))
-        except Exception as err:  # safetensors has its own error types
-            raise CheckpointError(f"payload: tensor data is damaged ({err})") from None
-        return skill_from_parts(tensors, meta)
+        return skill_from_parts(*checkpoint_from_bytes(bytes(source), "payload"))
     tensors, meta = load_checkpoint(source)
     return skill_from_parts(tensors, meta, str(source))
