@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from trpl_ros.learning.projections import _checks
+from trpl_ros.learning.projections import _checks, _small_diag
 from trpl_ros.learning.projections.distances import mean_part, old_cholesky
 from trpl_ros.learning.projections.frobenius_projection import project_frobenius_cov
 from trpl_ros.learning.projections.kl_projection import project_kl_cov
@@ -80,6 +80,10 @@ def project_with_stats(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mea
     cov = _checks.check_cov("cov", cov, batch_shape, dim, diag)
     old_mean = _checks.check_same_shape("old_mean", old_mean, mean)
     old_cov = _checks.check_cov("old_cov", old_cov, batch_shape, dim, diag)
+    if _small_diag.applies(mean, cov, old_mean, old_cov, diag):
+        proj_mean, proj_cov, counts = _small_diag.project_small(kind, mean, cov, old_mean, old_cov,
+                                                                mean_bound, cov_bound)
+        return proj_mean, proj_cov, ProjectionStats(**counts)
     eps_mu = _checks.check_bound("mean_bound", mean_bound, batch_shape, mean).reshape(-1)
     eps_cov = _checks.check_bound("cov_bound", cov_bound, batch_shape, mean).reshape(-1)
 

@@ -1,0 +1,123 @@
+"""The small-batch diagonal path (``_small_diag``, NumPy, one fused autograd Function) against
+the general torch path: same values (to rounding), gradients, masks, fallbacks and counters, and
+the bounds met to 1e-10 on extreme inputs, at every batch size it takes."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from trpl_ros.learning.projections import _small_diag, cov_distance, mean_distance, project_with_stats
+
+F64 = torch.float64
+KINDS = ("kl", "w2", "frob")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _log_uniform(gen, lo, hi, *shape):
+    return torch.exp(torch.empty(*shape, dtype=F64).uniform_(math.log(lo), math.log(hi), generator=gen))
+
+
+def _inputs(n, dim, seed, extreme=False):
+    gen = torch.Generator().manual_seed(seed)
+    if extreme:
+        old_cov = _log_uniform(gen, 1e-10, 1e4, n, dim)
+        cov = _log_uniform(gen, 1e-10, 1e4, n, dim)
+    else:
+        old_cov = _log_uniform(gen, 0.01, 2.0, n, dim)
+        cov = old_cov * torch.exp(0.3 * torch.randn(n, dim, generator=gen, dtype=F64))
+    old_mean = torch.randn(n, dim, generator=gen, dtype=F64)
+    mean = old_mean + 0.3 * old_cov.sqrt() * torch.randn(n, dim, generator=gen, dtype=F64)
+    return mean, cov, old_mean, old_cov
+
+
+def _both_paths(monkeypatch, kind, mean, cov, old_mean, old_cov, eps_mu, eps_cov):
+    results = []
+    for limit in (10 ** 9, -1):  # small path, then the general one
+        monkeypatch.setattr(_small_diag, "SMALL_MAX_ENTRIES", limit)
+        m, c = mean.clone().requires_grad_(), cov.clone().requires_grad_()
+        pm, pc, stats = project_with_stats(kind, m, c, old_mean, old_cov, eps_mu, eps_cov)
+        gen = torch.Generator().manual_seed(5)
+        gm = torch.randn(pm.shape, generator=gen, dtype=F64).to(pm.dtype)
+        gc = torch.randn(pc.shape, generator=gen, dtype=F64).to(pc.dtype)
+        (pm * gm).sum().add((pc * gc).sum()).backward()
+        results.append((pm.detach(), pc.detach(), stats, m.grad, c.grad))
+    return results
+
+
+def _close(a, b, tol):
+    assert a.dtype == b.dtype and a.shape == b.shape
+    # Per entry, or against the largest entry (gradients that vanish analytically, e.g. d = 1 KL).
+    err = (a.double() - b.double()).abs()
+    assert bool((err <= tol * b.double().abs() + tol * float(b.double().abs().max()) + 1e-13).all())
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("n,dim", [(1, 1), (1, 17), (8, 7), (32, 17), (64, 7), (256, 6)])
+def test_small_path_matches_general_path(monkeypatch, kind, n, dim):
+    mean, cov, old_mean, old_cov = _inputs(n, dim, seed=n * 100 + dim)
+    gen = torch.Generator().manual_seed(n)
+    eps_cov = _log_uniform(gen, 1e-4, 1e-1, n)  # per state: some inside, some outside
+    small, general = _both_paths(monkeypatch, kind, mean, cov, old_mean, old_cov, 0.05, eps_cov)
+    assert small[2] == general[2]
+    for a, b in zip(small[:2] + small[3:], general[:2] + general[3:]):
+        _close(a, b, 1e-9)
+    inside = ~(cov_distance(kind, cov, old_cov) > eps_cov)
+    assert torch.equal(small[1][inside], cov[inside])
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_small_path_fallbacks_batch_shape_and_dtype(monkeypatch, kind, dtype):
+    mean, cov, old_mean, old_cov = _inputs(24, 4, seed=3)
+    cov[2, 1] = float("nan")
+    cov[5, 0] = -1.0
+    mean[7, 3] = float("inf")
+    mean, cov = mean.to(dtype).reshape(2, 12, 4), cov.to(dtype).reshape(2, 12, 4)
+    old_mean, old_cov = old_mean.reshape(2, 12, 4), old_cov.reshape(2, 12, 4)
+    small, general = _both_paths(monkeypatch, kind, mean, cov, old_mean, old_cov, 0.01, 0.005)
+    assert small[2] == general[2] and small[2].fallbacks == 3
+    for a, b in zip(small[:2] + small[3:], general[:2] + general[3:]):
+        assert bool(torch.isfinite(a).all())
+        _close(a, b, 1e-9 if dtype == F64 else 1e-5)
+    flat = small[1].reshape(24, 4)
+    assert torch.equal(flat[2], old_cov.reshape(24, 4)[2].to(dtype))
+    assert bool((small[4].reshape(24, 4)[[2, 5, 7]] == 0).all())
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_small_path_extreme_inputs_meet_the_bounds(kind):
+    mean, cov, old_mean, old_cov = _inputs(2000, 4, seed=21, extreme=True)
+    gen = torch.Generator().manual_seed(22)
+    eps = _log_uniform(gen, 1e-8, 1e-1, 2000)
+    assert mean.numel() <= _small_diag.SMALL_MAX_ENTRIES
+    pm, pc, stats = project_with_stats(kind, mean, cov, old_mean, old_cov, eps, eps)
+    assert stats.fallbacks == 0 and stats.unconverged == 0
+    assert float((mean_distance(kind, pm, old_mean, old_cov) / eps).max()) <= 1 + 1e-6
+    ratio = cov_distance(kind, pc, old_cov) / eps
+    assert float(ratio.max()) <= 1 + 1e-6
+    projected = cov_distance(kind, cov, old_cov) > eps
+    if kind == "kl":
+        assert float((ratio[projected] - 1).abs().max()) <= 1e-10
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_small_path_gradcheck(kind):
+    mean, cov, old_mean, old_cov = _inputs(6, 3, seed=9)
+    mean[0] = old_mean[0] + 1e-3
+    cov[1] = old_cov[1] * 1.001
+
+    def layer(m, c):
+        pm, pc, _ = project_with_stats(kind, m, c, old_mean, old_cov, 0.02, 0.01)
+        return pm, pc
+
+    assert torch.autograd.gradcheck(layer, (mean.requires_grad_(), cov.requires_grad_()))
