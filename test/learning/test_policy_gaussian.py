@@ -106,7 +106,8 @@ def test_samples_have_the_distribution_moments():
 def test_mode_is_mean_and_bad_shapes_raise():
     policy = GaussianPolicy(3, 2, hidden=(8,))
     obs = torch.randn(4, 3)
-    assert torch.equal(policy.mode(obs), policy.distribution(obs)[0])
+    assert torch.equal(policy.mode(obs), policy.distribution_rows(obs)[0])
+    torch.testing.assert_close(policy.mode(obs), policy.distribution(obs)[0])
     with pytest.raises(ValueError, match=r"obs: expected shape \[\*batch, 3\]"):
         policy.distribution(torch.randn(4, 5))
     with pytest.raises(ValueError, match="actions"):
@@ -166,3 +167,22 @@ def test_gae_rejects_bad_shapes():
         gae(torch.zeros(3, 2), torch.zeros(3, 2), torch.zeros(3, 2), torch.zeros(3), 0.9, 0.9)
     with pytest.raises(ValueError, match="gamma"):
         gae(torch.zeros(3, 2), torch.zeros(3, 2), torch.zeros(3, 2), torch.zeros(2), 1.5, 0.9)
+
+
+@pytest.mark.parametrize("cov_type", ["diag", "full"])
+def test_distribution_rows_do_not_depend_on_the_batch(cov_type):
+    # A planner node evaluates one episode per call, an in-process rollout all at once: each
+    # row must be the same bits as that observation alone (batched float32 GEMMs are not).
+    torch.manual_seed(0)
+    policy = GaussianPolicy(3, 7, hidden=(32, 32), cov_type=cov_type, contextual_std=True)
+    policy.obs_normalizer.update(torch.randn(50, 3, dtype=torch.float64) * 0.05 + 0.4)
+    obs = torch.rand(64, 3) * 0.3 + 0.3
+    mean, cov = policy.distribution_rows(obs)
+    for i in range(obs.shape[0]):
+        m1, c1 = policy.distribution(obs[i:i + 1].clone())
+        assert torch.equal(mean[i:i + 1], m1) and torch.equal(cov[i:i + 1], c1)
+    torch.testing.assert_close(mean, policy.distribution(obs)[0])
+    m3, c3 = policy.distribution_rows(obs.reshape(8, 8, 3))
+    assert torch.equal(m3.reshape(64, 7), mean) and torch.equal(c3.reshape(64, *cov.shape[1:]), cov)
+    single_mean, _ = policy.distribution_rows(obs[5])
+    assert single_mean.shape == (7,) and torch.equal(single_mean, mean[5])

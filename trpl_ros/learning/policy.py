@@ -215,6 +215,27 @@ class GaussianPolicy(nn.Module):
             chol = chol + lower
         return mean, chol @ chol.transpose(-1, -2)
 
+    def distribution_rows(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``distribution(obs)``, evaluated one observation at a time: the floats of each row do
+        not depend on the rest of the batch.
+
+        CPU float32 matrix products sum in an order that depends on the batch size (a batch of
+        one takes another kernel than a batch of several), so the batched ``distribution`` of an
+        observation can differ from its distribution alone in the last bits (about 1e-7
+        relative). Acting goes through this method: a planner node evaluates one episode per
+        call, in-process rollouts all running episodes at once, and both must give the same
+        weights bit for bit. Training (log-probs, update) keeps the batched ``distribution``.
+        """
+        _check_last_dim("obs", obs, self.obs_dim, "observations")
+        flat = obs.reshape(-1, self.obs_dim)
+        if flat.shape[0] <= 1:
+            mean, cov = self.distribution(flat)
+        else:
+            rows = [self.distribution(flat[i:i + 1]) for i in range(flat.shape[0])]
+            mean, cov = torch.cat([m for m, _ in rows]), torch.cat([c for _, c in rows])
+        batch = obs.shape[:-1]
+        return mean.reshape(*batch, *mean.shape[1:]), cov.reshape(*batch, *cov.shape[1:])
+
     def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """log pi(actions | obs), shape [*batch]; ``actions`` [*batch, act_dim]."""
         _check_last_dim("actions", actions, self.act_dim, "actions")
@@ -227,8 +248,9 @@ class GaussianPolicy(nn.Module):
         return gaussian_sample(mean, cov, self.diag, generator)
 
     def mode(self, obs: torch.Tensor) -> torch.Tensor:
-        """The mean action [*batch, act_dim] (deterministic evaluation)."""
-        return self.distribution(obs)[0]
+        """The mean action [*batch, act_dim] (deterministic evaluation), per observation
+        independent of the batch (``distribution_rows``)."""
+        return self.distribution_rows(obs)[0]
 
 
 class ValueNetwork(nn.Module):

@@ -75,7 +75,9 @@ class SegmentSampler:
         x = torch.as_tensor(policy_input(obs, step_k, self.horizon, self.append_phase), dtype=torch.float32)
         if self.update_normalizer:
             self.policy.obs_normalizer.update(x)
-        mean, cov = self.policy.distribution(x)
+        # Row by row: an episode's weights are the same whether it is planned alone (planner_node)
+        # or with the other running episodes (RolloutPool, record_episodes).
+        mean, cov = self.policy.distribution_rows(x)
         if self.deterministic:
             actions = mean
         else:
