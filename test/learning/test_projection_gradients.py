@@ -123,3 +123,26 @@ def test_float32_inputs_come_back_float32_and_inside_states_bit_identical():
     assert float(dist.max()) <= 0.02 * (1 + 1e-4)
     (pm.sum() + pc.sum()).backward()
     assert mean32.grad.dtype == torch.float32 and torch.isfinite(cov32.grad).all()
+
+
+def test_full_kl_closed_form_gradient_on_spread_spectra():
+    """The written-out full-KL backward (s Lambda (H - c P) Lambda) against finite differences,
+    d = 6, eigenvalue ratios up to ~50, a state inside the bound among them."""
+    gen = torch.Generator().manual_seed(17)
+    n, dim = 5, 6
+    q, _ = torch.linalg.qr(torch.randn(n, dim, dim, generator=gen, dtype=F64))
+    spectrum = torch.exp(torch.linspace(-2.0, 2.0, dim, dtype=F64)).expand(n, dim)
+    old_cov = (q * spectrum.unsqueeze(-2)) @ q.transpose(-1, -2)
+    z = torch.randn(n, dim, dim, generator=gen, dtype=F64)
+    spread = torch.tensor([0.001, 0.05, 0.1, 0.2, 0.3], dtype=F64)[:, None, None]
+    factor = torch.linalg.matrix_exp(spread * 0.5 * (z + z.transpose(-1, -2)))
+    cov = factor @ old_cov @ factor.transpose(-1, -2)
+    mean = torch.zeros(n, dim, dtype=F64)
+    assert bool((cov_distance("kl", cov, old_cov, False) > 0.01).any())
+    assert not bool((cov_distance("kl", cov, old_cov, False)[0] > 0.01))
+
+    def layer(c):
+        c = 0.5 * (c + c.transpose(-1, -2))
+        return project("kl", mean, c, mean, old_cov, 0.1, 0.01, diag=False)[1]
+
+    assert torch.autograd.gradcheck(layer, (cov.clone().requires_grad_(),), atol=1e-6, rtol=1e-5)

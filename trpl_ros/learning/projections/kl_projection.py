@@ -27,12 +27,20 @@ and ``C = M^T M`` has the same eigenvalues. Then ``W~ = M B^-1 M^T`` with
 
     Sigma~ = L_o W~ L_o^T = L B^-1 L^T = K K^T,   K = L L_B^-T,   B = L_B L_B^T:
 
-one Cholesky, one triangular solve and one product, all ordinary differentiable ops. ``M``
+one Cholesky, one triangular solve and one product, computed without an autograd graph. ``M``
 gives the unprojected divergence without cancellation (``distances.kl_from_relative_factor``);
 only the violating states pay for the eigenvalues (``eigvalsh`` of ``C``, no eigenvectors) that
-the scalar solve needs. The implicit gradient of ``s*`` is the matrix
-``ds/dW = s (W^-1 - I) A^-2 / sum_j w_j^2`` with ``A = s I + (1 - s) W``: no eigenvectors, so
-it is well defined for repeated eigenvalues; it reaches ``M`` as ``2 (ds/dW) M``.
+the scalar solve needs. The gradient is written out (``_FullKLProjection``): with
+``Lambda~ = s Lambda + (1 - s) Lambda_o`` (``Lambda = Sigma^-1``), ``D = Lambda - Lambda_o`` and
+the implicit ``ds`` from ``KL(Sigma~(s, Sigma) || Sigma_o) = eps``
+(``dKL = 0.5 <Sigma~ (Lambda~ - Lambda_o) Sigma~, dLambda~>``), an upstream (symmetrized)
+gradient ``G`` maps to
+
+    dL/dSigma = s Lambda (H - c P) Lambda,   H = Sigma~ G Sigma~,   P = Sigma~ D Sigma~,
+    c = <H, D> / <P, D>                      (c = 0 where s* = 1: the identity),
+
+two ``cholesky_inverse`` and six products; no eigenvectors, so it is well defined for repeated
+eigenvalues (``<P, D> = s ||Sigma~^1/2 D Sigma~^1/2||_F^2 > 0`` wherever the state is active).
 """
 
 from __future__ import annotations
@@ -86,64 +94,66 @@ def _project_diag(cov: torch.Tensor, old_cov: torch.Tensor, bound: torch.Tensor)
     return proj, dist, mask, sol.info, sol.s
 
 
-class _FullWeight(torch.autograd.Function):
-    """Identity on the solved ``s* [n]``, carrying its implicit gradient w.r.t. ``M [n, d, d]``
-    (``W = M M^T``); ``rho`` are the eigenvalues of ``W`` (ones where ``s* = 1``)."""
+class _FullKLProjection(torch.autograd.Function):
+    """``Sigma~`` [n, d, d] from ``Sigma`` (the value: :func:`_full_value`, no graph), with the
+    closed-form gradient (module doc): ``dL/dSigma = s Lambda (H - c P) Lambda``,
+    ``H = Sigma~ G Sigma~``, ``P = Sigma~ D Sigma~``, ``D = Lambda - Lambda_o``,
+    ``c = <H, D> / <P, D>`` (0 where ``s* = 1``: then the map is the identity)."""
 
     @staticmethod
-    def forward(ctx, rel, s, rho):
-        ctx.save_for_backward(rel, s, rho)
-        return s.clone()
+    def forward(ctx, cov, chol_old, bound, chol_new):
+        proj, dist, mask, info, s = _full_value(chol_old, bound, chol_new)
+        ctx.save_for_backward(proj, s, chol_new, chol_old, mask)
+        ctx.mark_non_differentiable(dist, mask, s)
+        ctx.info = info
+        return proj, dist, mask, s
 
     @staticmethod
-    def backward(ctx, grad_s):
-        rel, s, rho = ctx.saved_tensors
-        s_col = s.unsqueeze(-1)
-        q = s_col + (1.0 - s_col) * rho
-        w = (1.0 - rho) / q
-        scale = s_col / torch.linalg.vecdot(w, w).unsqueeze(-1).clamp_min(torch.finfo(rho.dtype).tiny)
-        scale = torch.where(s_col < 1.0, scale, torch.zeros_like(scale))
-        eye = torch.eye(rel.shape[-1], dtype=rel.dtype, device=rel.device)
-        s_mat = s[:, None, None]
-        whitened = rel @ rel.transpose(-1, -2)
-        chol_a = torch.linalg.cholesky(s_mat * eye + (1.0 - s_mat) * whitened)
-        numer = torch.cholesky_inverse(rel) - eye
-        ds_dw = symmetrize(torch.cholesky_solve(torch.cholesky_solve(numer, chol_a), chol_a))
-        coef = (grad_s.unsqueeze(-1) * scale).unsqueeze(-1)
-        return 2.0 * coef * (ds_dw @ rel), None, None
+    def backward(ctx, grad, *_):
+        proj, s, chol_new, chol_old, mask = ctx.saved_tensors
+        grad = symmetrize(grad)
+        prec = torch.cholesky_inverse(chol_new)
+        diff = prec - torch.cholesky_inverse(chol_old)
+        h = proj @ grad @ proj
+        p = proj @ diff @ proj
+        num = (h * diff).sum((-2, -1))
+        den = (p * diff).sum((-2, -1))
+        c = torch.where(mask, num / torch.where(mask, den, 1.0), 0.0)
+        inner = torch.addcmul(h, p, c[:, None, None], value=-1.0)
+        out = symmetrize(prec @ inner @ prec).mul_(s[:, None, None])
+        return out, None, None, None
 
 
-def _project_full(cov, chol_old, bound, chol_new):
-    if chol_new is None:
-        chol_new = torch.linalg.cholesky(cov)
+def _full_value(chol_old, bound, chol_new):
+    """The projection's value, unprojected ``KL_cov``, mask, solver info and ``s*`` (no graph).
+
+    With ``B = s I + (1 - s) C`` (``C = M^T M``, ``M = L_o^-1 L``):
+    ``Sigma~ = L B^-1 L^T = K K^T``, ``K = L L_B^-T``."""
     rel = torch.linalg.solve_triangular(chol_old, chol_new, upper=False)
     dist = kl_from_relative_factor(rel)
-    mask = (dist > bound).detach()
+    mask = dist > bound
     gram = rel.transpose(-1, -2) @ rel
     n, dim = gram.shape[0], gram.shape[-1]
-    with torch.no_grad():
-        all_active = bool(mask.all())
-        if all_active:
-            rho = torch.linalg.eigvalsh(gram)
-        else:
-            rho = torch.ones(n, dim, dtype=cov.dtype, device=cov.device)
-            if bool(mask.any()):
-                rho[mask] = torch.linalg.eigvalsh(gram[mask])
-        # eigvalsh resolves rho_min only to about 1e-16 cond(W) relative; beyond 1e8 take
-        # the singular values of M (W = M M^T), accurate to about 1e-16 sqrt(cond(W)).
-        ill = mask & (rho[:, -1] > _ILL_CONDITIONED * rho[:, 0].clamp_min(0.0))
-        ill_any = bool(ill.any())
-        if ill_any:
-            vecs_ill, sing_ill, _ = torch.linalg.svd(rel[ill].detach())
-            rho[ill] = sing_ill.square().flip(-1)
-            vecs_ill = vecs_ill.flip(-1)
-        rho = rho.clamp_min(torch.finfo(cov.dtype).tiny)
-        a = torch.sub(1.0, rho).div_(rho).T.contiguous()  # 1/rho - 1, no cancellation near 1
-        sol = solve_dual(a, bound, dist.detach(), mask)
-        s = sol.s
-    s_diff = _FullWeight.apply(rel, s, rho)
-    b_mat = gram * (1.0 - s_diff)[:, None, None]
-    b_mat.diagonal(dim1=-2, dim2=-1).add_(s_diff[:, None])  # + s I, one pass over the diagonal
+    if bool(mask.all()):
+        rho = torch.linalg.eigvalsh(gram)
+    else:
+        rho = torch.ones(n, dim, dtype=gram.dtype, device=gram.device)
+        if bool(mask.any()):
+            rho[mask] = torch.linalg.eigvalsh(gram[mask])
+    # eigvalsh resolves rho_min only to about 1e-16 cond(W) relative; beyond 1e8 take
+    # the singular values of M (W = M M^T), accurate to about 1e-16 sqrt(cond(W)).
+    ill = mask & (rho[:, -1] > _ILL_CONDITIONED * rho[:, 0].clamp_min(0.0))
+    ill_any = bool(ill.any())
+    if ill_any:
+        vecs_ill, sing_ill, _ = torch.linalg.svd(rel[ill])
+        rho[ill] = sing_ill.square().flip(-1)
+        vecs_ill = vecs_ill.flip(-1)
+    rho = rho.clamp_min(torch.finfo(gram.dtype).tiny)
+    a = torch.sub(1.0, rho).div_(rho).T.contiguous()  # 1/rho - 1, no cancellation near 1
+    sol = solve_dual(a, bound, dist, mask)
+    s = sol.s
+    b_mat = gram.mul_((1.0 - s)[:, None, None])
+    b_mat.diagonal(dim1=-2, dim2=-1).add_(s[:, None])  # + s I, one pass over the diagonal
     chol_b, _ = torch.linalg.cholesky_ex(b_mat)
     factor = torch.linalg.solve_triangular(chol_b.transpose(-1, -2), chol_new, upper=True, left=False)
     # K K^T is symmetric in exact arithmetic (and in every BLAS tried), but not by contract.
@@ -151,18 +161,25 @@ def _project_full(cov, chol_old, bound, chol_new):
     proj = (proj + proj.transpose(-1, -2)).mul_(0.5)
     if ill_any:
         # B is as ill-conditioned as W there: form the value spectrally from the SVD
-        # (M = U S V^T, so Sigma~ = L_o U diag(rho / q) U^T L_o^T, exact to rounding), keep the
-        # solve's gradient (same function, finite).
-        with torch.no_grad():
-            s_ill = s[ill].unsqueeze(-1)
-            rho_ill = rho[ill]
-            proj_rho = rho_ill / (s_ill + (1.0 - s_ill) * rho_ill)
-            basis = chol_old[ill] @ vecs_ill
-            exact = symmetrize((basis * proj_rho.unsqueeze(-2)) @ basis.transpose(-1, -2))
-            correction = torch.zeros_like(proj)
-            correction[ill] = exact - proj[ill]
-        proj = proj + correction
+        # (M = U S V^T, so Sigma~ = L_o U diag(rho / q) U^T L_o^T, exact to rounding).
+        s_ill = s[ill].unsqueeze(-1)
+        rho_ill = rho[ill]
+        proj_rho = rho_ill / (s_ill + (1.0 - s_ill) * rho_ill)
+        basis = chol_old[ill] @ vecs_ill
+        proj[ill] = symmetrize((basis * proj_rho.unsqueeze(-2)) @ basis.transpose(-1, -2))
     return proj, dist, mask, sol.info, s
+
+
+def _project_full(cov, chol_old, bound, chol_new):
+    if chol_new is None:
+        chol_new = torch.linalg.cholesky(cov.detach())
+    chol_old, chol_new = chol_old.detach(), chol_new.detach()
+    if not (torch.is_grad_enabled() and cov.requires_grad):
+        with torch.no_grad():
+            proj, dist, mask, info, s = _full_value(chol_old, bound, chol_new)
+        return proj, dist, mask, info, s
+    proj, dist, mask, s = _FullKLProjection.apply(cov, chol_old, bound, chol_new)
+    return proj, dist, mask, proj.grad_fn.info, s
 
 
 def project_kl_cov(cov: torch.Tensor, old_cov: torch.Tensor, chol_old: torch.Tensor | None,

@@ -105,7 +105,8 @@ def project_with_stats(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mea
     if diag:
         usable = usable & (cov64.detach().amin(-1) > 0)
     elif kind != "frob":  # the Frobenius maths never factorizes Sigma; SPD-ness is the caller's
-        chol_new, spd = cholesky(torch.where(usable[:, None, None], cov64, old_cov64))
+        with torch.no_grad():  # a mask and the KL's value; its gradient is written out
+            chol_new, spd = cholesky(torch.where(usable[:, None, None], cov64, old_cov64))
         usable = usable & spd
     if not bool(usable.all()):  # compute on the old values there: forward and backward stay finite
         mean64 = torch.where(usable[:, None], mean64, old_mean64)
