@@ -44,6 +44,7 @@ def _both_paths(monkeypatch, kind, mean, cov, old_mean, old_cov, eps_mu, eps_cov
     results = []
     for limit in (10 ** 9, -1):  # small path, then the general one
         monkeypatch.setattr(_small_diag, "SMALL_MAX_ENTRIES", limit)
+        monkeypatch.setattr(_small_diag, "ONE_THREAD_MAX_ENTRIES", limit)
         m, c = mean.clone().requires_grad_(), cov.clone().requires_grad_()
         pm, pc, stats = project_with_stats(kind, m, c, old_mean, old_cov, eps_mu, eps_cov)
         gen = torch.Generator().manual_seed(5)
@@ -62,7 +63,7 @@ def _close(a, b, tol):
 
 
 @pytest.mark.parametrize("kind", KINDS)
-@pytest.mark.parametrize("n,dim", [(1, 1), (1, 17), (8, 7), (32, 17), (64, 7), (256, 6)])
+@pytest.mark.parametrize("n,dim", [(1, 1), (1, 17), (8, 7), (32, 17), (64, 7), (256, 6), (4096, 17)])
 def test_small_path_matches_general_path(monkeypatch, kind, n, dim):
     mean, cov, old_mean, old_cov = _inputs(n, dim, seed=n * 100 + dim)
     gen = torch.Generator().manual_seed(n)

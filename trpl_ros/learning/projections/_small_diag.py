@@ -1,12 +1,11 @@
-"""The diagonal projection layer for small CPU batches: one fused autograd Function in NumPy.
+"""The diagonal projection layer on the CPU: one fused autograd Function in NumPy.
 
-At small batches (``n d <= SMALL_MAX_ENTRIES``) the general path's cost is fixed, not per state:
+Written for small batches, where the general path's cost is fixed, not per state:
 some sixty torch ops (a few microseconds each), a dozen host synchronisations and an autograd
 graph of twenty nodes, about 0.7 ms for KL at 32 x 17 against a few microseconds of arithmetic.
 Here the same maths (the same formulas, float64, the same masks, fallbacks and counters) runs on
-NumPy views of the inputs (an op costs about 1 us), the KL dual is solved only for the states
-that violate the bound, and mean and covariance come out of one Function with the backward
-written out:
+NumPy views of the inputs (an op costs about 1 us, no host synchronisation, no graph), and mean
+and covariance come out of one Function with the backward written out:
 
 * mean, Frobenius (``x~ = (1 - k) x_o + k x``, ``k = sqrt(eps / d)``, ``d = c sum m (x - x_o)^2``
   with the metric ``m``): ``dL/dx = k g - k c (sum g (x - x_o)) m (x - x_o) / d``;
@@ -25,9 +24,13 @@ import torch
 from trpl_ros.learning.projections.kl_dual_solver import (_LOG_HALF, GUARD_TOL, HALLEY_STEPS,
                                                           solve_interpolation)
 
-SMALL_MAX_ENTRIES = 8192
-"""Batches of at most this many ``n d`` entries on the CPU take this path; beyond it the torch
-path's in-place ``[d, n]`` passes are faster."""
+SMALL_MAX_ENTRIES = 1 << 17
+"""Diagonal CPU batches of at most this many ``n d`` entries take this path whatever the thread
+count (one thread, 4,096 x 17 forward + backward: 4.0 ms here against 5.9 ms for the torch path;
+32 x 17: 0.22 against 0.7 ms)."""
+ONE_THREAD_MAX_ENTRIES = 1 << 24
+"""With one torch thread, up to this many (65,536 x 17, one thread: 85 ms against 128 ms); the
+torch path may win beyond :data:`SMALL_MAX_ENTRIES` only by parallelising over threads."""
 
 _DTYPES = (torch.float32, torch.float64)
 _TINY = np.finfo(np.float64).tiny
@@ -37,7 +40,8 @@ def applies(mean: torch.Tensor, cov: torch.Tensor, old_mean: torch.Tensor, old_c
             diag: bool) -> bool:
     return (diag and mean.dtype in _DTYPES and cov.dtype in _DTYPES and mean.device.type == "cpu" and cov.device.type == "cpu"
             and old_mean.device.type == "cpu" and old_cov.device.type == "cpu"
-            and mean.numel() <= SMALL_MAX_ENTRIES)
+            and (mean.numel() <= SMALL_MAX_ENTRIES
+                 or (mean.numel() <= ONE_THREAD_MAX_ENTRIES and torch.get_num_threads() == 1)))
 
 
 def _np64(tensor: torch.Tensor) -> np.ndarray:
@@ -80,9 +84,9 @@ def _shrink(dist: np.ndarray, bound) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _solve_kl(a: np.ndarray, bound, kl_full: np.ndarray, active: np.ndarray
-              ) -> tuple[np.ndarray, int, int]:
-    """``solve_dual`` for ``a [n, d]``: ``s* [n]`` (1 where not ``active``), iterations and
-    unconverged states (those of the bracketing fallback). Every row is iterated (no gathers:
+              ) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """``solve_dual`` for ``a [n, d]``: ``s* [n]`` (1 where not ``active``), ``1 / t`` there
+    [n, d], iterations and unconverged states (those of the bracketing fallback). Every row is iterated (no gathers:
     at these sizes an op costs the same for all rows or a few); inactive ones are discarded."""
     log_eps = np.log(bound)
     sum_a2 = np.maximum(np.einsum("ij,ij->i", a, a), _TINY)
@@ -101,23 +105,25 @@ def _solve_kl(a: np.ndarray, bound, kl_full: np.ndarray, active: np.ndarray
         u *= u
         g1 = 0.5 * u.sum(-1) / kl
         newton = (np.log(kl) - log_eps) / g1
+        # Halley: divide the Newton step by 1 - F F'' / (2 F'^2), never by less than 1/2.
         shrink = np.maximum(1.0 - 0.5 * newton * (np.einsum("ij,ij->i", u, inv_t) / kl - g1 * g1) / g1,
                             0.5)
         v = np.minimum(np.maximum(v - newton / shrink, lo), 0.0)
     s = np.where(active, np.exp(v), 1.0)
     x = a * s[:, None]
+    inv_t = 1.0 / (1.0 + x)
     terms = np.log1p(x)
-    terms -= x / (1.0 + x)
+    terms -= x * inv_t
     kl = 0.5 * terms.sum(-1)
     rejected = active & ~(np.abs(np.log(np.maximum(kl, _TINY)) - log_eps) <= GUARD_TOL)
     if not rejected.any():
-        return s, HALLEY_STEPS, 0
+        return s, inv_t, HALLEY_STEPS, 0
     idx = np.flatnonzero(rejected)
     bound_t = torch.from_numpy(np.broadcast_to(bound, s.shape)[idx].copy())
     s_slow, info = solve_interpolation(torch.from_numpy(a[idx] + 1.0), bound_t,
                                        torch.from_numpy(kl_full[idx]))
     s[idx] = s_slow.numpy()
-    return s, HALLEY_STEPS + info.iterations, info.unconverged
+    return s, 1.0 / (1.0 + a * s[:, None]), HALLEY_STEPS + info.iterations, info.unconverged
 
 
 def _shrink_backward(g, k, mask, delta, metric_delta, coef, dist):
@@ -243,8 +249,7 @@ def project_small(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mean: to
             mask_cov = dist > eps_cov
             if mask_cov.any():
                 a = -(y / rho)  # 1/rho - 1 without the cancellation of 1/rho near 1
-                s, iterations, unconverged = _solve_kl(a, eps_cov, dist, mask_cov)
-                inv_t = 1.0 / (1.0 + a * s[:, None])
+                s, inv_t, iterations, unconverged = _solve_kl(a, eps_cov, dist, mask_cov)
                 proj_cov = np.where(mask_cov[:, None], oc * inv_t, c64)
                 w = a * inv_t
                 f.s, f.w, f.sum_w2 = s, w, np.maximum(np.einsum("ij,ij->i", w, w), _TINY)
@@ -262,8 +267,8 @@ def project_small(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mean: to
     if f.drop is not None:  # fallbacks: the old distribution, in the new one's dtype
         out_mean = np.where(keep[:, None], out_mean, om.astype(out_mean.dtype))
         out_cov = np.where(keep[:, None], out_cov, oc.astype(out_cov.dtype))
-    f.out_mean = torch.from_numpy(out_mean).reshape(mean.shape)
-    f.out_cov = torch.from_numpy(out_cov).reshape(cov.shape)
+    f.out_mean = _to_torch(out_mean, mean.dtype, mean.shape)
+    f.out_cov = _to_torch(out_cov, cov.dtype, cov.shape)
     n = mask_mu.shape[0]
     if f.drop is None:
         counts = dict(n_states=n, mean_projected=int(np.count_nonzero(mask_mu)),
