@@ -9,7 +9,8 @@ import math
 import pytest
 import torch
 
-from trpl_ros.learning.projections import _small_diag, cov_distance, mean_distance, project_with_stats
+from trpl_ros.learning.projections import (_small_diag, cov_distance, mean_distance, project_with_stats,
+                                            trust_region_loss)
 
 F64 = torch.float64
 KINDS = ("kl", "w2", "frob")
@@ -122,3 +123,24 @@ def test_small_path_gradcheck(kind):
         return pm, pc
 
     assert torch.autograd.gradcheck(layer, (mean.requires_grad_(), cov.requires_grad_()))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_trust_region_loss_fast_path_matches_distances(kind, dtype):
+    mean, cov, old_mean, old_cov = _inputs(40, 6, seed=4)
+    pm, pc = project_with_stats(kind, mean, cov, old_mean, old_cov, 0.05, 0.005)[:2]
+    mean, cov = mean.to(dtype).requires_grad_(), cov.to(dtype).requires_grad_()
+    loss = trust_region_loss(kind, mean, cov, pm, pc)
+    loss.backward()
+    m2, c2 = mean.detach().clone().requires_grad_(), cov.detach().clone().requires_grad_()
+    ref = (mean_distance(kind, m2, pm.detach(), pc.detach())
+           + cov_distance(kind, c2, pc.detach()).to(dtype)).mean()
+    ref.backward()
+    assert loss.dtype == dtype
+    tol = 1e-12 if dtype == F64 else 1e-5
+    _close(loss.detach(), ref.detach(), tol)
+    _close(mean.grad, m2.grad, tol)
+    _close(cov.grad, c2.grad, tol)
+    with pytest.raises(ValueError, match="cov"):
+        trust_region_loss(kind, mean, -cov.detach(), pm, pc)

@@ -285,3 +285,69 @@ def project_small(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mean: to
         proj_mean_t, proj_cov_t = f.out_mean, f.out_cov
     f.out_mean = f.out_cov = None  # ctx -> f -> outputs -> ctx would be a reference cycle
     return proj_mean_t, proj_cov_t, counts
+
+
+class _TRLoss(torch.autograd.Function):
+    """``trust_region_loss`` for diagonal CPU batches: the value and its gradient arrays come
+    precomputed from :func:`trust_region_loss_small`."""
+
+    @staticmethod
+    def forward(ctx, mean, cov, fwd):
+        ctx.fwd = fwd
+        return fwd.value
+
+    @staticmethod
+    def backward(ctx, grad):
+        f = ctx.fwd
+        g = float(grad)
+        gm = _to_torch(f.grad_mean * g, f.mean_dtype, f.mean_shape) if ctx.needs_input_grad[0] else None
+        gc = _to_torch(f.grad_cov * g, f.cov_dtype, f.cov_shape) if ctx.needs_input_grad[1] else None
+        return gm, gc, None
+
+
+def trust_region_loss_small(kind: str, mean: torch.Tensor, cov: torch.Tensor, proj_mean: torch.Tensor,
+                            proj_cov: torch.Tensor) -> torch.Tensor:
+    """``mean_s [d_mean + d_cov](pi_theta(s), stopgrad pi~(s))`` (diagonal, CPU), the formulas
+    of ``distances`` with their gradients written out:
+    mean ``c sum (mu - mu~)^2 / sigma~^2`` (c = 1/2 for KL, else 1), covariance KL
+    ``0.5 sum (r - 1 - log r)`` (``r = sigma^2 / sigma~^2``), W2 ``sum (sigma - sigma~)^2 /
+    sigma~^2``, Frobenius ``sum (sigma^2 - sigma~^2)^2``."""
+    dim = mean.shape[-1]
+    m64 = _np64(mean).reshape(-1, dim)
+    c64 = _np64(cov).reshape(-1, dim)
+    pm = _np64(proj_mean).reshape(-1, dim)
+    pc = _np64(proj_cov).reshape(-1, dim)
+    n = m64.shape[0]
+    with np.errstate(all="ignore"):
+        if not (pc.size == 0 or pc.min() > 0) or not np.isfinite(pc.sum()):
+            raise ValueError("old_cov: expected positive variances [*B, d]")
+        if not (c64.size == 0 or c64.min() > 0):
+            raise ValueError("cov: expected positive variances [*B, d]")
+        inv_pc = 1.0 / pc
+        delta = m64 - pm
+        md = delta * inv_pc
+        coef = 0.5 if kind == "kl" else 1.0
+        total = coef * np.einsum("ij,ij->", delta, md)
+        grad_mean = (2.0 * coef / n) * md
+        if kind == "kl":
+            y = c64 * inv_pc - 1.0
+            total += 0.5 * (y - np.log1p(y)).sum()
+            grad_cov = (0.5 / n) * (inv_pc - 1.0 / c64)
+        elif kind == "w2":
+            std = np.sqrt(c64)
+            ds = std - np.sqrt(pc)
+            dsw = ds * inv_pc
+            total += np.einsum("ij,ij->", ds, dsw)
+            grad_cov = dsw / (n * std)
+        else:
+            dc = c64 - pc
+            total += np.einsum("ij,ij->", dc, dc)
+            grad_cov = (2.0 / n) * dc
+        value = total / n if n else np.nan
+    f = _Forward()
+    f.mean_dtype, f.cov_dtype, f.mean_shape, f.cov_shape = mean.dtype, cov.dtype, mean.shape, cov.shape
+    f.grad_mean, f.grad_cov = grad_mean, grad_cov
+    f.value = torch.tensor(float(value), dtype=mean.dtype)
+    if torch.is_grad_enabled() and (mean.requires_grad or cov.requires_grad):
+        return _TRLoss.apply(mean, cov, f)
+    return f.value

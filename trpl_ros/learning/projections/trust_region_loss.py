@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 
+from trpl_ros.learning.projections import _checks, _small_diag
 from trpl_ros.learning.projections.distances import cov_distance, mean_distance
 
 
@@ -30,6 +31,13 @@ def trust_region_loss(kind: str, mean: torch.Tensor, cov: torch.Tensor, proj_mea
     Tensor, shape [], in ``mean``'s dtype.
     """
     proj_mean, proj_cov = proj_mean.detach(), proj_cov.detach()
+    if diag and isinstance(mean, torch.Tensor) and isinstance(cov, torch.Tensor) and mean.dim() >= 1:
+        _checks.check_kind(kind)
+        shape = mean.shape
+        if (cov.shape == shape and proj_mean.shape == shape and proj_cov.shape == shape
+                and _small_diag.applies(mean, cov, proj_mean, proj_cov, diag)
+                and mean.is_floating_point() and cov.is_floating_point()):
+            return _small_diag.trust_region_loss_small(kind, mean, cov, proj_mean, proj_cov)
     dist = (mean_distance(kind, mean, proj_mean, proj_cov, diag)
             + cov_distance(kind, cov, proj_cov, diag).to(mean.dtype))
     return dist.mean()
