@@ -253,7 +253,9 @@ def project_small(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mean: to
                 proj_cov = np.where(mask_cov[:, None], oc * inv_t, c64)
                 w = a * inv_t
                 f.s, f.w, f.sum_w2 = s, w, np.maximum(np.einsum("ij,ij->i", w, w), _TINY)
-                f.proj_cov, f.cov64 = proj_cov, c64
+                # Saved for the backward: copies, so that an in-place change of the input or of the
+                # output (which would be a view of proj_cov) cannot alter the gradient.
+                f.proj_cov, f.cov64 = proj_cov.copy(), c64.copy()
             else:
                 proj_cov = c64
         f.mask_cov, f.any_cov = mask_cov, bool(mask_cov.any())
