@@ -195,18 +195,21 @@ def project_small(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mean: to
     eps_cov = _bound("cov_bound", cov_bound, batch_shape)
     om = _np64(old_mean).reshape(-1, dim)
     oc = _np64(old_cov).reshape(-1, dim)
+    m64 = _np64(mean).reshape(-1, dim)
+    c64 = _np64(cov).reshape(-1, dim)
+    f = _Forward()
+    f.kind, f.dim = kind, dim
+    f.mean_shape, f.cov_shape, f.mean_dtype, f.cov_dtype = mean.shape, cov.shape, mean.dtype, cov.dtype
+    usable = None  # all usable
     with np.errstate(all="ignore"):
-        if not np.isfinite(om.sum()):
-            raise ValueError("old_mean: expected finite values [*B, d]")
-        if not (oc.size == 0 or oc.min() > 0) or not np.isfinite(oc.sum()):
-            raise ValueError("old_cov: expected positive variances [*B, d]")
-        f = _Forward()
-        f.kind, f.dim = kind, dim
-        f.mean_shape, f.cov_shape, f.mean_dtype, f.cov_dtype = mean.shape, cov.shape, mean.dtype, cov.dtype
-        m64 = _np64(mean).reshape(-1, dim)
-        c64 = _np64(cov).reshape(-1, dim)
-        usable = None  # all usable
-        if not (np.isfinite(m64.sum() + c64.sum()) and (c64.size == 0 or c64.min() > 0)):
+        # One check for the common case (everything finite, every variance positive) ...
+        all_good = oc.size == 0 or (np.isfinite(om.sum() + oc.sum() + m64.sum() + c64.sum())
+                                    and min(oc.min(), c64.min()) > 0)
+        if not all_good:  # ... then which one failed
+            if not np.isfinite(om.sum()):
+                raise ValueError("old_mean: expected finite values [*B, d]")
+            if not (oc.min() > 0) or not np.isfinite(oc.sum()):
+                raise ValueError("old_cov: expected positive variances [*B, d]")
             usable = np.isfinite(m64.sum(-1) + c64.sum(-1)) & (c64.min(-1, initial=np.inf) > 0)
             # Compute on the old values there: forward and backward stay finite.
             m64 = np.where(usable[:, None], m64, om)
