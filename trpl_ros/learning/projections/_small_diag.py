@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from torch.autograd.function import once_differentiable
 
 from trpl_ros.learning.projections.kl_dual_solver import (_LOG_HALF, GUARD_TOL, HALLEY_STEPS,
                                                           solve_interpolation)
@@ -149,6 +150,7 @@ class _Fused(torch.autograd.Function):
         return fwd.out_mean, fwd.out_cov
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad_mean, grad_cov):
         f = ctx.fwd
         gm = gc = None
@@ -302,6 +304,7 @@ class _TRLoss(torch.autograd.Function):
         return fwd.value
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad):
         f = ctx.fwd
         g = float(grad)

@@ -46,6 +46,7 @@ eigenvalues (``<P, D> = s ||Sigma~^1/2 D Sigma~^1/2||_F^2 > 0`` wherever the sta
 from __future__ import annotations
 
 import torch
+from torch.autograd.function import once_differentiable
 
 from trpl_ros.learning.projections.distances import kl_from_relative_factor
 from trpl_ros.learning.projections.kl_dual_solver import (MAX_ITERATIONS, SolverInfo, solve_dual,
@@ -109,6 +110,7 @@ class _FullKLProjection(torch.autograd.Function):
         return proj, dist, mask, s
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad, *_):
         proj, s, chol_new, chol_old, mask = ctx.saved_tensors
         grad = symmetrize(grad)
