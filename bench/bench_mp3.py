@@ -244,6 +244,49 @@ def energy_png(out: Path, budget: int | None, path: Path, family: str) -> dict:
             "png": str(path), **summary}
 
 
+def curves_png(out: Path, figure: str, path: Path, methods: list[str] | None = None) -> dict:
+    """Success and final box/goal error against env steps for every stored job of ``figure``
+    (one line per seed, one colour per method); marks the 0.8 success line."""
+    import matplotlib
+    import matplotlib.ticker
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = load_results(out, figure)
+    chosen = [m for m in (methods or sorted(runs)) if m in runs]
+    if not chosen:
+        raise SystemExit(f"no results for {methods or 'any method'} under {out / figure}")
+    fig, (ax_s, ax_e) = plt.subplots(1, 2, figsize=(11, 4.2))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    summary = {}
+    for colour, method in zip(colours, chosen):
+        for i, result in enumerate(sorted(runs[method], key=lambda r: r["seed"])):
+            steps = np.array([c["env_steps"] for c in result["curve"]]) / 1e6
+            label = f"{method} ({len(runs[method])} seed{'s' * (len(runs[method]) > 1)})" if i == 0 else None
+            ax_s.plot(steps, [c["eval/success_rate"] for c in result["curve"]], color=colour, lw=1.2, label=label)
+            ax_e.plot(steps, [100 * c["eval/final_position_error_m"] for c in result["curve"]], color=colour, lw=1.2)
+        summary[method] = {"seeds": [r["seed"] for r in runs[method]],
+                           "env_steps": [r["env_steps"] for r in runs[method]]}
+    ax_s.axhline(0.8, color="grey", ls=":", lw=1)
+    ax_s.set(xlabel="env steps (millions)", ylabel="success rate (20 fixed contexts)", ylim=(-0.02, 1.02),
+             title=f"{figure.replace('_', ' ')}: success")
+    ax_e.set(xlabel="env steps (millions)", ylabel="final box position error (cm)", yscale="log",
+             title="final position error")
+    ax_e.axhline(5.0, color="grey", ls=":", lw=1)  # the 5 cm success radius
+    plain = matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}")
+    ax_e.yaxis.set_major_formatter(plain)
+    ax_e.yaxis.set_minor_formatter(plain)
+    ax_s.legend(fontsize=8, loc="upper left")
+    for ax in (ax_s, ax_e):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return {"figure": f"{figure}_curves", "png": str(path), "methods": summary}
+
+
 def switch_eval(path: Path, episodes: int, tasks: list[str] | None = None) -> dict:
     """A box-pushing skill evaluated on its own task and with the goal switch (same contexts):
     the ratio goal-switch success / own-task success says how much of the skill survives a goal
@@ -341,6 +384,9 @@ def main() -> int:
     sum_p = sub.add_parser("summarize", help="one JSON line from the stored jobs of a figure")
     sum_p.add_argument("figure", choices=list(JOBS))
     sum_p.add_argument("--energy-png", type=Path, default=None)
+    sum_p.add_argument("--curves-png", type=Path, default=None,
+                       help="also draw success and error vs env steps of the stored jobs")
+    sum_p.add_argument("--methods", nargs="+", default=None, help="methods drawn by --curves-png")
     sum_p.add_argument("--success-threshold", type=float, default=0.8,
                        help="report each seed's env steps to its first evaluation at this success")
     for p in (run_p, all_p, sum_p):
@@ -401,6 +447,8 @@ def main() -> int:
     if not runs:
         raise SystemExit(f"no results under {args.out / args.figure}; run the jobs first")
     print(json.dumps(summarize(args.figure, runs, budget, args.success_threshold)), flush=True)
+    if args.cmd == "summarize" and args.curves_png:
+        print(json.dumps(curves_png(args.out, args.figure, args.curves_png, args.methods)), flush=True)
     if args.cmd == "summarize" and args.energy_png:
         family = "box_pushing" if args.figure.startswith("box_pushing") else "reach"
         print(json.dumps(energy_png(args.out, budget, args.energy_png, family)), flush=True)
