@@ -20,7 +20,9 @@ Two sources of episodes (parameter ``rollouts``):
 
 After every update the node publishes the policy on ``learner/policy`` (the checkpoint's
 safetensors bytes, transient_local, versioned by the iteration; ``planner_node`` hot-reloads it
-between episodes) and one JSON object on ``learner/metrics``, logs one line, and runs the
+between episodes; signed with the stack's key when ``policy_key_file`` or
+``$TRPL_POLICY_KEY_FILE`` names one, see ``policy_auth``) and one JSON object on
+``learner/metrics``, logs one line, and runs the
 trainer's callbacks: ``progress.csv``, TensorBoard, ``checkpoints/{latest,best}.safetensors``
 in the train CLI's format (``resume`` continues a run exactly like ``train --resume``).
 Nothing is ever unpickled: a record that does not decode costs one log line.
@@ -43,7 +45,7 @@ from trpl_ros.learning.config import ConfigError, apply_overrides, to_dict
 from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config, read_experiment_yaml
 from trpl_ros.learning.mp3_trainer import MP3Trainer
 from trpl_ros.learning.mp3_vlearn import MP3VlearnTrainer, is_mp3_vlearn_data, load_mp3_vlearn_config
-from trpl_ros.nodes import common, convert
+from trpl_ros.nodes import common, convert, policy_auth
 from trpl_ros.nodes.episode_batch import Episode, EpisodeLedger, assemble, check_layout
 from trpl_ros.nodes.episode_record import RecordError, decode_episode
 from trpl_ros.sim.tasks import make_task
@@ -57,6 +59,7 @@ DEFAULTS = {
     "resume": "",             # checkpoint to continue from; "auto" = <out_dir>/checkpoints/latest if it exists
     "out_dir": "",            # run directory; empty = the config's trainer.out_dir
     "seed": -1,               # -1 = the config's seed
+    "policy_key_file": "",    # HMAC key that signs learner/policy; empty = $TRPL_POLICY_KEY_FILE; neither = unsigned
     "iterations": 0,          # 0 = the config's trainer.iterations
     "on_done": "exit",        # exit | stay (keep serving the last policy on learner/policy)
     # on_done: exit blocks until the final policy and metrics are acknowledged by every matched
@@ -124,6 +127,7 @@ class LearnerNode(Node):
         self.executor_kind = self.p["executor"]
         if self.p["on_done"] not in ("exit", "stay"):
             raise ValueError(f"on_done: expected 'exit' or 'stay', got {self.p['on_done']!r}")
+        self.policy_key = policy_auth.load_key(self.p["policy_key_file"])
         self.trainer, origin = build(self.p)
         t = self.trainer
         self.topic_mode = self.p["rollouts"] == "topic"
@@ -174,7 +178,7 @@ class LearnerNode(Node):
     # ---- publishing ----------------------------------------------------------------------
 
     def _publish_policy(self) -> None:
-        self.pub_policy.publish(UInt8MultiArray(data=self.trainer.policy_payload()))
+        self.pub_policy.publish(UInt8MultiArray(data=policy_auth.sign(self.trainer.policy_payload(), self.policy_key)))
 
     def _after_update(self, metrics: dict) -> None:
         t = self.trainer

@@ -10,7 +10,10 @@ with the same numpy reduction the rollout workers use; at the episode's end one 
 ``learner/episodes`` (safetensors bytes, msg_schemas/learner_episodes.yaml).
 
 The policy comes from ``policy_checkpoint`` (a checkpoint path) or, when that is empty, from
-``learner/policy``; a new policy is swapped in between episodes, never during one. The learner
+``learner/policy``; a new policy is swapped in between episodes, never during one. With a policy
+key (``policy_key_file`` or ``$TRPL_POLICY_KEY_FILE``, see ``policy_auth``) only payloads signed
+with that key are installed; unsigned or wrongly signed ones are refused (one throttled line,
+counted, the counts printed at exit). The learner
 topics live in ``learner_ns`` (default the root), not in the stack's namespace, so the stacks
 /env0, /env1, ... all feed one learner; records carry the stack's namespace as ``source``.
 """
@@ -32,7 +35,7 @@ from std_srvs.srv import Trigger
 from trpl_ros.learning.algorithms.mp3 import SegmentSampler
 from trpl_ros.learning.checkpoint import CheckpointError, read_meta
 from trpl_ros.learning.mp3_skill import load_skill
-from trpl_ros.nodes import common, convert
+from trpl_ros.nodes import common, convert, policy_auth
 from trpl_ros.nodes.contract import joint_names
 from trpl_ros.nodes.episode_record import encode_episode
 from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
@@ -40,6 +43,7 @@ from trpl_ros.sim.tasks import make_task
 
 DEFAULTS = {
     "policy_checkpoint": "",   # checkpoint path; empty = wait for learner/policy
+    "policy_key_file": "",     # HMAC key of learner/policy; empty = $TRPL_POLICY_KEY_FILE; neither = unsigned accepted
     "episodes": 1,             # episodes to run, then exit (0 = run until stopped)
     "seed": 0,                 # episode i resets with default_rng([seed, i]); weights from torch seed
     "deterministic": False,    # mean weights (evaluation) instead of samples
@@ -69,6 +73,8 @@ class PlannerNode(Node):
         self.skill = None
         self.version = -1
         self.pending_payload: bytes | None = None
+        self.policy_key = policy_auth.load_key(self.p["policy_key_file"])
+        self.policy_counts = {"accepted": 0, policy_auth.UNSIGNED: 0, policy_auth.BAD_SIGNATURE: 0, "invalid": 0}
         self.index = 0                # episodes started by this planner
         self.sequence = 0             # records published
         self.episode = None           # the sim's episode id of the running episode
@@ -96,6 +102,8 @@ class PlannerNode(Node):
         self.create_timer(0.2, self._maybe_start)
 
     def close(self) -> None:
+        if not self.p["policy_checkpoint"]:
+            print(f"planner_node policy counts: {json.dumps(self.policy_counts)}", flush=True)
         if self.latency_s:
             lat = np.array(self.latency_s) * 1e3
             print(f"planner_node replanning latency ms: p50 {np.percentile(lat, 50):.3f} "
@@ -125,12 +133,20 @@ class PlannerNode(Node):
     def on_policy(self, msg: UInt8MultiArray) -> None:
         if self.p["policy_checkpoint"]:
             return
-        data = bytes(msg.data)
+        data, refused = policy_auth.verify(bytes(msg.data), self.policy_key)
+        if refused is not None:
+            self.policy_counts[refused] += 1
+            why = "no signature" if refused == policy_auth.UNSIGNED else "signature does not match the stack's key"
+            self.warn(f"policy_refused:{refused}", f"learner/policy: {why}; policy refused, keeping version "
+                      f"{self.version} ({self.policy_counts[refused]} {refused} so far)")
+            return
         try:
             skill = load_skill(data)
         except (CheckpointError, ValueError, KeyError, TypeError) as err:
+            self.policy_counts["invalid"] += 1
             self.warn(f"learner/policy: {err}; policy ignored, keeping version {self.version}")
             return
+        self.policy_counts["accepted"] += 1
         if self.busy:
             self.pending_payload = data  # hot reload between episodes, never mid-episode
             return
