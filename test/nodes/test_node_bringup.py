@@ -115,6 +115,9 @@ def test_bringup_starts_the_suite_and_ctrl_c_stops_every_node_cleanly(spawn, pyt
     assert all(gone(pid) for pid in pids.values())
     # Each node shut down through its own close(): the sim and learner print their counts.
     assert "[sim_node] sim_node stats:" in log and "[learner_node] learner_node counts:" in log
+    # learner/policy went through signed with bringup's own per-run key, nothing refused.
+    assert "[bringup] learner/policy signed with a random per-run key" in log
+    assert '"unsigned": 0, "bad_signature": 0, "invalid": 0}' in log.split("planner_node policy counts:", 1)[1], log
 
 
 @pytest.mark.ros

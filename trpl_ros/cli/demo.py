@@ -151,8 +151,13 @@ class Children:
     """Node processes of the demo, each logging to ``logs/<label>.log``; all stopped on exit."""
 
     def __init__(self, log_dir: Path):
+        from trpl_ros.nodes import policy_auth
+
         self.log_dir = log_dir
         log_dir.mkdir(parents=True, exist_ok=True)
+        # learner/policy is signed: every child inherits $TRPL_POLICY_KEY_FILE (a configured key,
+        # else a random one for this run, in a private temporary folder removed at exit).
+        policy_auth.ensure_key_env()
         self.procs: list[tuple[str, subprocess.Popen, object]] = []
 
     def start(self, label: str, argv: list[str]) -> subprocess.Popen:

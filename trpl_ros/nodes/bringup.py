@@ -15,6 +15,9 @@ The file names the stacks (namespaces), the nodes each stack runs, the nodes sta
 Every child's output is printed line by line, prefixed with ``[namespace/node]``. Ctrl-C (or
 SIGTERM) stops all children with SIGINT, then SIGKILL after ``stop_timeout_s``; when one child
 exits, the others are stopped the same way and bringup returns that child's exit code.
+
+``learner/policy`` is signed (``policy_auth``): children inherit ``$TRPL_POLICY_KEY_FILE`` when
+it is set, else bringup makes a random key for the run and passes its file to all of them.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
+
+from trpl_ros.nodes import policy_auth
 
 NODES = ("sim_node", "controller_node", "planner_node", "learner_node")
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "nodes" / "bringup.yaml"
@@ -175,7 +180,16 @@ def main(argv=None) -> int:
         for child in children:
             print(f"{child.label}: {' '.join(child.argv)}")
         return 0
+    try:
+        # learner/policy is signed: the children inherit $TRPL_POLICY_KEY_FILE, a configured key
+        # or a random one for this run (private temporary folder, removed at exit).
+        _, created = policy_auth.ensure_key_env()
+    except ValueError as err:
+        print(f"bringup: {err}", file=sys.stderr)
+        return 2
     sup = Supervisor(children, float(config.get("stop_timeout_s", 5.0)))
+    which = "a random per-run key" if created else "the key in $TRPL_POLICY_KEY_FILE"
+    sup._print(f"[bringup] learner/policy signed with {which}")
     signal.signal(signal.SIGINT, sup.request_stop)
     signal.signal(signal.SIGTERM, sup.request_stop)
     return sup.run()
