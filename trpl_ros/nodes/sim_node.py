@@ -6,7 +6,9 @@ episode arrives; after the step it publishes task/reward of step k and the state
 When the episode ends (terminated / truncated / diverged) it goes idle until ``sim/reset``.
 A state that nobody answers within ``resend_after_s`` is published again (a subscriber that
 was not yet matched, a lost message); answers are pure functions of the state, so a duplicate
-answer changes nothing.
+answer changes nothing. A running episode (at least one step done) whose current state stays
+unanswered for ``stall_s`` (a killed controller or planner) is ended unscored: no task/reward
+for it, one log line, ``stalled`` in the stats; the node goes idle until ``sim/reset``.
 
 Realtime (``mode: realtime``): a wall-clock timer steps every control period with the latest
 command (joint_commands or effort_controller/commands). When the latest command answers a state
@@ -59,6 +61,7 @@ DEFAULTS = {
                             # empty = the node's own generator. The planner sets [seed, i] exactly as
                             # RolloutPool.run does for episode i, so contexts and goal switches match.
     "resend_after_s": 0.5,      # lockstep: publish an unanswered state again after this wall time
+    "stall_s": 5.0,             # lockstep: end a started episode whose state is unanswered this long (0 = never)
     "realtime_factor": 1.0,     # realtime: sim seconds per wall second
     "watchdog_s": 0.02,         # realtime: command older than this (sim time) -> safe hold
     "hold_kd": [],              # safe-hold damping [7], N m s/rad; empty = the task's PD damping
@@ -99,11 +102,13 @@ class SimNode(Node):
         self.cmd_episode = -1
         self.stale = False
         self.published_at = 0.0
+        self.stepped_at = 0.0                      # lockstep: wall time of the last step (or reset)
         self.episode_context = None
         self.episode_return = 0.0
         self.cmd_order = convert.StampOrder()
         self.stats = {"steps": 0, "resent": 0, "safe_hold_steps": 0, "diverged": 0,
-                      "goals_applied": 0, "goals_refused": 0}
+                      "goals_applied": 0, "goals_refused": 0,
+                      "stalled": 0}
         self.published_wall = np.zeros(256)   # wall time (monotonic s) state k went out, at k % 256
         self.rt_age_s: list[float] = []       # realtime: wall age of each applied command
         self.rt_missed = 0                    # realtime: ticks whose command answers an older state
@@ -160,6 +165,7 @@ class SimNode(Node):
         self.last_tau = np.zeros(7)
         self.episode_return = 0.0
         self.cmd_tau, self.cmd_answers_ns = None, -1
+        self.stepped_at = time.monotonic()
         self._publish_state()
 
     def on_reset(self, request, response):
@@ -336,6 +342,7 @@ class SimNode(Node):
         k = self.sim.step_index
         out = self.sim.step(tau)
         self.stats["steps"] += 1
+        self.stepped_at = time.monotonic()
         self.last_tau = np.asarray(tau, dtype=float)
         self.episode_return += float(out.reward)
         info = out.info
@@ -380,6 +387,15 @@ class SimNode(Node):
         self.pub_clock.publish(Clock(clock=convert.ns_to_stamp(t_ns)))
 
     def _resend(self) -> None:
+        stall = float(self.p["stall_s"])
+        if (self.active and not self.paused and self.held is None and stall > 0 and self.sim.step_index > 0
+                and time.monotonic() - self.stepped_at > stall):
+            self.active = False
+            self.stats["stalled"] += 1
+            self.get_logger().error(
+                f"episode {self.episode} stalled: no joint_commands for step {self.sim.step_index} in {stall:g} s "
+                "(controller or planner gone?); episode ended unscored, sim/reset starts the next")
+            return
         if (self.active and not self.paused and self.held is None
                 and time.monotonic() - self.published_at > self.p["resend_after_s"]):
             self.stats["resent"] += 1
