@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 import pytest
 from std_srvs.srv import SetBool, Trigger
 
@@ -78,3 +80,130 @@ def test_planner_killed_mid_episode_ends_it_unscored_and_a_new_planner_runs_the_
     assert sim.alive() and ctrl.alive()
     print(f"\nFIGURE planner kill -9: episode ended {t_ended - t_kill:.2f} s after the kill "
           f"(stall_s {STALL_S}); restarted planner's episode record {t_done - t_restart:.2f} s after its start")
+
+
+def test_controller_killed_mid_episode_lockstep_a_new_controller_resumes_it_unchanged(
+        spawn, python, probe, tmp_path, repo_root):
+    ckpt = tmp_path / "policy.safetensors"
+    make_checkpoint(ckpt, repo_root, TASK, HORIZON)
+    overrides = {"horizon": HORIZON}
+    sim = spawn("sim", *node_cmd(python, "sim_node", task=TASK, task_overrides=overrides, auto_start=False,
+                                 stall_s=60.0))
+    ctrl_args = node_cmd(python, "controller_node", task=TASK, task_overrides=overrides, require_trajectory=True)
+    ctrl = spawn("ctrl", *ctrl_args)
+    p = probe()
+    records = p.record("learner/episodes")
+    states = p.record("joint_states")
+    wait_ready(sim, ctrl)
+    p.call("sim/pause", SetBool.Request(data=True))
+    planner = spawn("planner", *node_cmd(python, "planner_node", policy_checkpoint=str(ckpt), episodes=1, seed=SEED))
+    wait_ready(planner)
+    _step_until(p, sim, 10)
+    ctrl.proc.kill()
+    ctrl.proc.wait()
+    p.call("sim/pause", SetBool.Request(data=False))  # steps the held answer to step 10, then waits
+    dt_ns = make_task(TASK).control_dt_ns
+    names = joint_names()
+
+    def last_step():
+        s = convert.read_joint_state(states[-1], "joint_states", names)
+        return s.stamp_ns // dt_ns
+
+    p.spin_for(1.5)
+    waiting = last_step()  # 11, or 10 when the old controller died before answering step 10
+    assert waiting in (10, 11) and records == []  # the sim waits (and resends that state)
+    p.spin_for(0.6)
+    assert last_step() == waiting
+    assert "stalled" not in sim.log()
+    t_restart = time.monotonic()
+    ctrl2 = spawn("ctrl2", *ctrl_args)
+    assert p.spin_until(lambda: last_step() > waiting, 30.0), ctrl2.log() + planner.log() + sim.log()
+    t_resumed = time.monotonic()
+    assert p.spin_until(lambda: len(records) == 1, 30.0), planner.log() + sim.log()
+    assert "last segment published again" in planner.log(), planner.log()
+    _, resumed = decode_episode(bytes(records[0].data))
+    assert resumed["steps"] == HORIZON
+
+    # The same episode without a fault (same seed, same policy): the same record.
+    ref = spawn("planner_ref", *node_cmd(python, "planner_node", policy_checkpoint=str(ckpt), episodes=1,
+                                         seed=SEED))
+    assert p.spin_until(lambda: len(records) == 2, 60.0), ref.log() + sim.log()
+    _, clean = decode_episode(bytes(records[1].data))
+    assert resumed["episode_return"] == clean["episode_return"]
+    assert resumed["final_position_error_m"] == clean["final_position_error_m"]
+    for key in ("obs", "actions", "segment_returns"):
+        assert decode_episode(bytes(records[0].data))[0][key].equal(decode_episode(bytes(records[1].data))[0][key])
+    print(f"\nFIGURE controller kill -9 (lockstep): the sim waited on step {waiting} (resending it); the "
+          f"episode resumed {t_resumed - t_restart:.2f} s after the new controller's process started, record identical "
+          "to a fault-free run")
+
+
+def test_controller_killed_realtime_safe_hold_drifts_under_5e_3_rad_and_recovers(spawn, python, probe):
+    task = "reach_dense"
+    dt_ns = make_task(task).control_dt_ns
+    sim = spawn("sim", *node_cmd(python, "sim_node", task=task, mode="realtime",
+                                 task_overrides={"horizon": 100_000}, watchdog_s=0.1))
+    ctrl_args = node_cmd(python, "controller_node", task=task)
+    ctrl = spawn("ctrl", *ctrl_args)
+    wait_ready(sim, ctrl)
+    p = probe()
+    states = p.record("joint_states")
+    commands = p.record("joint_commands")
+    names = joint_names()
+    assert p.spin_until(lambda: len(commands) > 10, 20.0), sim.log()
+    ctrl.proc.kill()
+    ctrl.proc.wait()
+    t_kill = time.monotonic()
+    assert sim.wait_for_log("watchdog: last command", 5.0), sim.log()
+    t_hold = time.monotonic()
+    start = len(states)
+    assert p.spin_until(lambda: len(states) - start > 1_000_000_000 // dt_ns + 10, 10.0)
+    window = [convert.read_joint_state(m, "joint_states", names) for m in states[start:]]
+    inside = np.array([s.position for s in window if s.stamp_ns - window[0].stamp_ns <= 1_000_000_000])
+    drift = float(np.max(np.abs(inside - inside[0])))
+    assert drift <= 5e-3, f"a joint moved {drift} rad in 1 s of safe hold"
+    t_restart = time.monotonic()
+    ctrl2 = spawn("ctrl2", *ctrl_args)
+    assert sim.wait_for_log("watchdog: commands resumed", 30.0), ctrl2.log() + sim.log()
+    t_back = time.monotonic()
+    n = len(commands)
+    assert p.spin_until(lambda: len(commands) > n + 10, 10.0)
+    assert sim.alive()
+    print(f"\nFIGURE controller kill -9 (realtime, watchdog 0.1 s): safe hold said {t_hold - t_kill:.2f} s after "
+          f"the kill; drift over 1 s of hold {drift:.2e} rad (limit 5e-3); commands resumed "
+          f"{t_back - t_restart:.2f} s after the new controller's process started")
+
+
+def test_controller_gone_past_stall_s_lockstep_the_episode_is_ended_and_the_next_one_runs(
+        spawn, python, probe, tmp_path, repo_root):
+    ckpt = tmp_path / "policy.safetensors"
+    make_checkpoint(ckpt, repo_root, TASK, HORIZON)
+    overrides = {"horizon": HORIZON}
+    sim = spawn("sim", *node_cmd(python, "sim_node", task=TASK, task_overrides=overrides, auto_start=False,
+                                 stall_s=1.0))
+    ctrl_args = node_cmd(python, "controller_node", task=TASK, task_overrides=overrides, require_trajectory=True)
+    ctrl = spawn("ctrl", *ctrl_args)
+    p = probe()
+    records = p.record("learner/episodes")
+    wait_ready(sim, ctrl)
+    p.call("sim/pause", SetBool.Request(data=True))
+    planner = spawn("planner", *node_cmd(python, "planner_node", policy_checkpoint=str(ckpt), episodes=2, seed=SEED,
+                                         episode_timeout_s=3.0))
+    wait_ready(planner)
+    _step_until(p, sim, 10)
+    ctrl.proc.kill()
+    ctrl.proc.wait()
+    t_kill = time.monotonic()
+    p.call("sim/pause", SetBool.Request(data=False))
+    assert sim.wait_for_log("episode 0 stalled", 10.0), sim.log()
+    t_ended = time.monotonic()
+    assert planner.wait_for_log("episode dropped, no record", 10.0), planner.log()
+    t_dropped = time.monotonic()
+    assert records == []
+    ctrl2 = spawn("ctrl2", *ctrl_args)
+    assert p.spin_until(lambda: len(records) == 1, 60.0), ctrl2.log() + planner.log() + sim.log()
+    _, meta = decode_episode(bytes(records[0].data))
+    assert (meta["episode_index"], meta["sequence"], meta["steps"]) == (1, 0, HORIZON)
+    print(f"\nFIGURE controller kill -9 (lockstep, gone past stall_s 1 s): sim ended the episode "
+          f"{t_ended - t_kill:.2f} s after the kill, planner dropped it {t_dropped - t_kill:.2f} s after "
+          "(episode_timeout_s 3), next episode's record arrived with a new controller")

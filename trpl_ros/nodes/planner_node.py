@@ -16,6 +16,12 @@ with that key are installed; unsigned or wrongly signed ones are refused (one th
 counted, the counts printed at exit). The learner
 topics live in ``learner_ns`` (default the root), not in the stack's namespace, so the stacks
 /env0, /env1, ... all feed one learner; records carry the stack's namespace as ``source``.
+
+Faults: when a new reader matches planner/joint_trajectory mid-episode (a restarted
+controller) the running episode's last segment is published again, so the new controller can
+answer the state the sim keeps resending and the episode resumes unchanged. An episode with no
+task/reward for ``episode_timeout_s`` after its first one (the sim ended it as stalled) is
+dropped without a record; the next episode starts.
 """
 
 from __future__ import annotations
@@ -54,6 +60,7 @@ DEFAULTS = {
     "linger_s": 3.0,           # after the last episode: wait at most this long for its record to be acknowledged
     "torch_threads": 1,        # intra-op threads of the policy; >1 only adds sync cost for these small nets
     "executor": "single",
+    "episode_timeout_s": 30.0,  # drop a started episode (no record) after this long without a task/reward; 0 = never
     "min_trajectory_subscribers": 1,  # episodes wait until planner/joint_trajectory has this many
                                       # readers (the controller; +1 for a recorder that must see every segment)
 }
@@ -81,6 +88,9 @@ class PlannerNode(Node):
         self.busy = False
         self.done_at: float | None = None
         self.latency_s: list[float] = []
+        self.last_traj = None         # the running episode's last segment (republished to a new reader)
+        self.traj_readers = 0
+        self.progress_at = 0.0        # wall time of the running episode's reset or last task/reward
 
         self.pub_traj = common.publisher(self, "planner/joint_trajectory")
         self.pub_rec = common.publisher(self, "learner/episodes",
@@ -154,7 +164,25 @@ class PlannerNode(Node):
 
     # ---- episodes ------------------------------------------------------------------------
 
+    def _watch_episode(self) -> None:
+        readers = self.pub_traj.get_subscription_count()
+        if readers > self.traj_readers and self.last_traj is not None:
+            self.pub_traj.publish(self.last_traj)
+            self.get_logger().info(f"planner/joint_trajectory: new reader mid-episode {self.episode}; "
+                                   "last segment published again so it can resume the episode")
+        self.traj_readers = readers
+        timeout = float(self.p["episode_timeout_s"])
+        if timeout > 0 and self.ep["rewards"] and time.monotonic() - self.progress_at > timeout:
+            self.get_logger().error(
+                f"episode {self.ep['index']} (sim episode {self.episode}): no task/reward for {timeout:g} s "
+                "(sim ended it as stalled? controller gone?); episode dropped, no record; next episode starts")
+            self.ep["done"] = True
+            self.busy = False
+            self.episode = self.last_traj = None
+
     def _maybe_start(self) -> None:
+        if self.busy and self.episode is not None:
+            self._watch_episode()
         if self.busy or self.skill is None:
             return
         if self.p["episodes"] and self.index >= self.p["episodes"]:
@@ -204,6 +232,8 @@ class PlannerNode(Node):
             self.index -= 1
             return
         self.episode = convert.parse_episode(reply.message, "sim/reset", "")
+        self.progress_at = time.monotonic()
+        self.traj_readers = self.pub_traj.get_subscription_count()
         for k in sorted(set(self.ep["obs"]) & set(self.ep["states"])):
             self._try_plan(k)
 
@@ -252,8 +282,9 @@ class PlannerNode(Node):
         weights = ep["sampler"](x)
         steps = segment_length(k, m["replan_every"], m["horizon"])
         seg = plan_segment(self.skill.mp, weights, k, q_b[None], qd_b[None], self.task, steps)
-        self.pub_traj.publish(convert.make_trajectory(seg.times_ns, seg.positions[0], seg.velocities[0],
-                                                      self.episode, self.names))
+        self.last_traj = convert.make_trajectory(seg.times_ns, seg.positions[0], seg.velocities[0],
+                                                 self.episode, self.names)
+        self.pub_traj.publish(self.last_traj)
         self.latency_s.append(time.perf_counter() - t0)
         ep["last_des"] = (seg.positions[0, -1].copy(), seg.velocities[0, -1].copy())
         ep["starts"].append(k)
@@ -268,6 +299,7 @@ class PlannerNode(Node):
         if not self.busy or episode != self.episode or self.ep["done"]:
             return
         self.ep["rewards"][k] = data
+        self.progress_at = time.monotonic()
         if any(data[2:4]) or data[5]:
             self._finish(k)
 
@@ -298,7 +330,7 @@ class PlannerNode(Node):
                                    f"policy version {ep['version']}, sequence {meta['sequence']}")
         ep["done"] = True
         self.busy = False
-        self.episode = None
+        self.episode = self.last_traj = None
 
 
 def payload_version(data: bytes) -> int:
