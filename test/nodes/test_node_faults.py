@@ -151,6 +151,7 @@ def test_controller_killed_realtime_safe_hold_drifts_under_5e_3_rad_and_recovers
     commands = p.record("joint_commands")
     names = joint_names()
     assert p.spin_until(lambda: len(commands) > 10, 20.0), sim.log()
+    resumed = sim.log().count("watchdog: commands resumed")  # the first controller's start said it
     ctrl.proc.kill()
     ctrl.proc.wait()
     t_kill = time.monotonic()
@@ -164,7 +165,8 @@ def test_controller_killed_realtime_safe_hold_drifts_under_5e_3_rad_and_recovers
     assert drift <= 5e-3, f"a joint moved {drift} rad in 1 s of safe hold"
     t_restart = time.monotonic()
     ctrl2 = spawn("ctrl2", *ctrl_args)
-    assert sim.wait_for_log("watchdog: commands resumed", 30.0), ctrl2.log() + sim.log()
+    assert p.spin_until(lambda: sim.log().count("watchdog: commands resumed") == resumed + 1, 30.0, 0.02), \
+        ctrl2.log() + sim.log()
     t_back = time.monotonic()
     n = len(commands)
     assert p.spin_until(lambda: len(commands) > n + 10, 10.0)
@@ -207,3 +209,50 @@ def test_controller_gone_past_stall_s_lockstep_the_episode_is_ended_and_the_next
     print(f"\nFIGURE controller kill -9 (lockstep, gone past stall_s 1 s): sim ended the episode "
           f"{t_ended - t_kill:.2f} s after the kill, planner dropped it {t_dropped - t_kill:.2f} s after "
           "(episode_timeout_s 3), next episode's record arrived with a new controller")
+
+
+@pytest.mark.timeout(150)
+def test_one_of_two_stacks_killed_the_learner_goes_on_and_the_dead_one_shows(spawn, python, probe, tmp_path,
+                                                                           repo_root):
+    import json
+
+    from test_node_learner import HORIZON as L_HORIZON, TOPIC_OVERRIDES, stack
+
+    config = str(repo_root / "config/experiments/mp3_box_pushing_dense.yaml")
+    p = probe()
+    metrics_msgs = p.record("learner/metrics")
+    learner = spawn("learner", *node_cmd(python, "learner_node", config=config, overrides=TOPIC_OVERRIDES,
+                                         rollouts="topic", out_dir=str(tmp_path / "run"), iterations=100,
+                                         on_done="stay"))
+    stacks = {ns: stack(spawn, python, ns, i, {"horizon": L_HORIZON}) for i, ns in enumerate(("/env0", "/env1"))}
+    wait_ready(learner, *stacks["/env0"], *stacks["/env1"], timeout_s=80.0)
+
+    def metrics():
+        return [json.loads(m.data) for m in metrics_msgs]
+
+    def fed(ns, more_than=0):
+        got = metrics()
+        return bool(got) and got[-1]["learner/accepted_by_source"].get(ns, 0) > more_than
+
+    assert p.spin_until(lambda: fed("/env0") and fed("/env1"), 60.0), learner.log()
+    for node in stacks["/env1"]:
+        node.proc.kill()
+        node.proc.wait()
+    t_kill = time.monotonic()
+    p.spin_for(0.5)  # what env1 had in flight arrives
+    at_kill = metrics()[-1]
+    dead = at_kill["learner/accepted_by_source"]["/env1"]
+    alive = at_kill["learner/accepted_by_source"]["/env0"]
+    it0 = at_kill["iteration"]
+    assert p.spin_until(lambda: metrics()[-1]["iteration"] >= it0 + 3 and
+                        metrics()[-1]["learner/silent_s_by_source"]["/env1"] > 3.0, 60.0), learner.log()
+    t_on = time.monotonic()
+    final = metrics()[-1]
+    assert final["learner/accepted_by_source"]["/env1"] == dead
+    assert final["learner/accepted_by_source"]["/env0"] > alive
+    assert final["learner/silent_s_by_source"]["/env0"] < final["learner/silent_s_by_source"]["/env1"]
+    assert final["learner/episodes_lost"] == 0 and final["learner/episodes_duplicate"] == 0
+    assert learner.alive() and all(n.alive() for n in stacks["/env0"])
+    print(f"\nFIGURE one of two stacks kill -9: learner went on {final['iteration'] - it0} iterations in "
+          f"{t_on - t_kill:.1f} s on /env0 alone; accepted_by_source {final['learner/accepted_by_source']}, "
+          f"silent_s_by_source {final['learner/silent_s_by_source']}, lost {final['learner/episodes_lost']}")

@@ -136,6 +136,7 @@ class LearnerNode(Node):
         self.info = convert.ThrottledLog(self.get_logger().info)
         self.ledger = EpisodeLedger()
         self.pending: list[Episode] = []
+        self.heard_at: dict[str, float] = {}  # source -> wall time of its last record (a dead stack goes silent)
         self.in_iteration = False
         self.finished = False
         self.saved_iteration = t.iteration
@@ -193,7 +194,9 @@ class LearnerNode(Node):
                 **{f"learner/episodes_{k}": v for k, v in self.ledger.counts.items()},
                 "learner/episodes_pending": len(self.pending),
                 "learner/last_sequence": self.ledger.last_sequences(),
-                "learner/accepted_by_source": dict(sorted(self.ledger.accepted_by_source.items()))}
+                "learner/accepted_by_source": dict(sorted(self.ledger.accepted_by_source.items())),
+                "learner/silent_s_by_source": {s: round(time.monotonic() - at, 3)
+                                               for s, at in sorted(self.heard_at.items())}}
         self.pub_metrics.publish(String(data=json.dumps(_finite(full))))
         self.get_logger().info(_summary(t, metrics, self.ledger.counts if self.topic_mode else None))
         if stop or t.iteration >= t.cfg.trainer.iterations:
@@ -264,6 +267,8 @@ class LearnerNode(Node):
             return  # training is over; on_done: stay only serves the last policy
         problem = check_layout(tensors, t.policy.obs_dim, t.policy.act_dim, self.starts)
         verdict, why = self.ledger.admit(meta, t.iteration, problem, off_policy=self.off_policy)
+        if isinstance(meta.get("source"), str):
+            self.heard_at[meta["source"]] = time.monotonic()
         if verdict in ("rejected", "duplicate", "ahead") or (why and verdict == "accepted"):
             self.warn(f"learner/episodes: {why}; record {verdict}")
         elif verdict in ("stale", "evaluation"):
