@@ -147,3 +147,15 @@ def test_planner_with_a_key_refuses_unsigned_and_wrongly_signed_policies(spawn, 
     counts = json.loads(log.split("planner_node policy counts: ", 1)[1].splitlines()[0])
     assert counts == {"accepted": 1, "unsigned": 1, "bad_signature": 1, "invalid": 0}, log
     assert key.decode() not in log and str(key_file) not in log, "the key or its path was logged"
+
+
+def test_demo_children_keep_the_key_out_of_this_process(tmp_path, monkeypatch):
+    """The demo's helpers also run inside test processes (goal_switch_eval): the per-run key must
+    reach the children only, never this process's environment, or every node a later test starts
+    would sign its policies (a full-suite run failed that way)."""
+    from trpl_ros.cli.demo import Children
+
+    monkeypatch.delenv(policy_auth.ENV, raising=False)
+    children = Children(tmp_path / "logs")
+    assert policy_auth.ENV not in os.environ
+    assert policy_auth.load_key(str(children.key_path))  # a usable key for the children

@@ -147,6 +147,13 @@ def node_parameters(skill_meta: dict, checkpoint: Path, namespaces: list[str], e
 
 # ----------------------------------------------------------------------------------- processes
 
+def policy_auth_env() -> str:
+    """The environment variable that names the policy signing key (``policy_auth.ENV``)."""
+    from trpl_ros.nodes import policy_auth
+
+    return policy_auth.ENV
+
+
 class Children:
     """Node processes of the demo, each logging to ``logs/<label>.log``; all stopped on exit."""
 
@@ -157,12 +164,13 @@ class Children:
         log_dir.mkdir(parents=True, exist_ok=True)
         # learner/policy is signed: every child inherits $TRPL_POLICY_KEY_FILE (a configured key,
         # else a random one for this run, in a private temporary folder removed at exit).
-        policy_auth.ensure_key_env()
+        self.key_path, _ = policy_auth.ensure_key_env(export=False)
         self.procs: list[tuple[str, subprocess.Popen, object]] = []
 
     def start(self, label: str, argv: list[str]) -> subprocess.Popen:
         log = open(self.log_dir / f"{label.replace('/', '_')}.log", "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env[policy_auth_env()] = str(self.key_path)
         env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
         proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO_ROOT,
                                 start_new_session=True)

@@ -102,10 +102,13 @@ def write_random_key(directory: str | Path) -> Path:
     return path
 
 
-def ensure_key_env() -> tuple[Path, bool]:
+def ensure_key_env(export: bool = True) -> tuple[Path, bool]:
     """Make sure ``$TRPL_POLICY_KEY_FILE`` names a key for the processes this one starts:
     keeps a configured one, else writes a random key to a private temporary folder (removed at
-    exit) and exports it. Returns (path, created)."""
+    exit) and, with ``export``, puts it into this process's environment (a program that starts
+    children, e.g. bringup). Code that runs inside a longer-lived process (the demo's helpers,
+    called from tests) passes ``export=False`` and hands the path to its children itself, so
+    the key does not outlive it in ``os.environ``. Returns (path, created)."""
     configured = os.environ.get(ENV, "").strip()
     if configured:
         load_key(configured)  # a bad configured key fails here, once, not in every child
@@ -113,7 +116,8 @@ def ensure_key_env() -> tuple[Path, bool]:
     folder = tempfile.mkdtemp(prefix="trpl_policy_key_")
     atexit.register(shutil.rmtree, folder, True)
     path = write_random_key(folder)
-    os.environ[ENV] = str(path)
+    if export:
+        os.environ[ENV] = str(path)
     return path, True
 
 
