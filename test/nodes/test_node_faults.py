@@ -76,7 +76,8 @@ def test_planner_killed_mid_episode_ends_it_unscored_and_a_new_planner_runs_the_
     t_done = time.monotonic()
     _, meta = decode_episode(bytes(records[0].data))
     assert meta["steps"] == HORIZON and not meta["diverged"]
-    assert "episode 1 over after 60 steps" in sim.log(), sim.log()
+    # the record can reach the probe before sim_node's own log line about the episode is written
+    assert sim.wait_for_log("episode 1 over after 60 steps", 10.0), sim.log()
     assert sim.alive() and ctrl.alive()
     print(f"\nFIGURE planner kill -9: episode ended {t_ended - t_kill:.2f} s after the kill "
           f"(stall_s {STALL_S}); restarted planner's episode record {t_done - t_restart:.2f} s after its start")
@@ -120,7 +121,7 @@ def test_controller_killed_mid_episode_lockstep_a_new_controller_resumes_it_unch
     assert p.spin_until(lambda: last_step() > waiting, 30.0), ctrl2.log() + planner.log() + sim.log()
     t_resumed = time.monotonic()
     assert p.spin_until(lambda: len(records) == 1, 30.0), planner.log() + sim.log()
-    assert "last segment published again" in planner.log(), planner.log()
+    assert planner.wait_for_log("last segment published again", 10.0), planner.log()
     _, resumed = decode_episode(bytes(records[0].data))
     assert resumed["steps"] == HORIZON
 
