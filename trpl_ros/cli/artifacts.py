@@ -24,6 +24,7 @@ import numpy as np  # noqa: E402
 import pinocchio  # noqa: E402
 
 from trpl_ros.cli.recording import EpisodeTrace  # noqa: E402
+from trpl_ros.learning.plots import plot_desired_vs_executed  # noqa: E402
 from trpl_ros.sim.robot import TAU_MAX, rod_tip_position  # noqa: E402
 
 # Where the goal (and the box) sit in each task family's full observation (docs/tasks.md):
@@ -232,54 +233,8 @@ def plot_rod_tip_path(tip: np.ndarray, goal: np.ndarray, path: str | Path, box: 
     return path
 
 
-def _marker_lines(ax, times, color, label, **style):
-    for i, t in enumerate(times):
-        ax.axvline(t, color=color, label=label if i == 0 else None, **style)
-
-
-def plot_joints(times_s: np.ndarray, q_des: np.ndarray, q: np.ndarray, path: str | Path,
-                replan_times_s=(), switch_times_s=(), title: str = "") -> Path:
-    """One panel per joint: desired (dashed) and executed (solid) positions of one episode, the
-    replanning instants as grey vertical lines and goal switches as red dashed ones.
-
-    Parameters
-    ----------
-    times_s : array, shape [T + 1]
-        t_k, s.
-    q_des : array, shape [T, dof]
-        Desired positions the controller tracked at t_0 .. t_{T-1}, rad.
-    q : array, shape [T + 1, dof]
-        Measured positions at t_0 .. t_T, rad.
-    replan_times_s, switch_times_s : sequences of float, s
-    """
-    times_s, q_des, q = np.asarray(times_s), np.asarray(q_des), np.asarray(q)
-    if q.ndim != 2 or q.shape[0] != times_s.shape[0] or q_des.shape != (q.shape[0] - 1, q.shape[1]):
-        raise ValueError(f"times_s, q_des, q: expected shapes [T + 1], [T, dof], [T + 1, dof], got "
-                         f"{list(times_s.shape)}, {list(q_des.shape)}, {list(q.shape)}")
-    dof = q.shape[1]
-    fig, axes = plt.subplots(dof, 1, figsize=(8, 1.3 * dof + 1.3), sharex=True, layout="constrained")
-    axes = np.atleast_1d(axes)
-    dt = float(times_s[1] - times_s[0]) if times_s.size > 1 else 1.0
-    replan_label = "replanning (k = " + ", ".join(str(int(round(t / dt))) for t in replan_times_s) + ")"
-    switch_label = "goal switch (k = " + ", ".join(str(int(round(t / dt))) for t in switch_times_s) + ")"
-    for j, ax in enumerate(axes):
-        ax.plot(times_s[:-1], q_des[:, j], "--", color="tab:orange", lw=1.4, label="desired")
-        ax.plot(times_s, q[:, j], "-", color="tab:blue", lw=1.2, label="executed")
-        _marker_lines(ax, replan_times_s, "0.55", replan_label, lw=1.0)
-        _marker_lines(ax, switch_times_s, "tab:red", switch_label, lw=1.6, ls="--")
-        ax.set_ylabel(f"q{j + 1} [rad]")
-        ax.grid(alpha=0.25)
-    axes[-1].set_xlabel("t [s]")
-    axes[-1].set_xlim(times_s[0], times_s[-1])
-    top = axes[0].secondary_xaxis("top", functions=(lambda t: t / dt, lambda k: k * dt))
-    top.set_xlabel("control step k")
-    axes[-1].legend(loc="upper center", bbox_to_anchor=(0.5, -0.45), ncol=4, fontsize="small", frameon=False)
-    if title:
-        fig.suptitle(title, fontsize="medium")
-    path = Path(path)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+plot_joints = plot_desired_vs_executed
+"""The joint-trajectory plot (``trpl_ros.learning.plots.plot_desired_vs_executed``)."""
 
 
 def _yaw(quat) -> float:

@@ -16,9 +16,15 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def _marker_lines(ax, times, color, label, **style):
+    for i, t in enumerate(times):
+        ax.axvline(t, color=color, label=label if i == 0 else None, **style)
+
+
 def plot_desired_vs_executed(times_s: np.ndarray, q_des: np.ndarray, q: np.ndarray, path: str | Path,
-                             replan_times_s: np.ndarray | None = None, title: str = "") -> Path:
-    """One panel per joint: desired (dashed) and executed (solid) positions of one episode.
+                             replan_times_s=(), switch_times_s=(), title: str = "") -> Path:
+    """One panel per joint: desired (dashed) and executed (solid) positions of one episode, the
+    replanning instants as grey vertical lines and goal switches as red dashed ones.
 
     Parameters
     ----------
@@ -28,28 +34,34 @@ def plot_desired_vs_executed(times_s: np.ndarray, q_des: np.ndarray, q: np.ndarr
         Desired positions the controller tracked at t_0 .. t_{T-1}, rad.
     q : array, shape [T + 1, dof]
         Measured positions at t_0 .. t_T, rad.
-    path : file to write (PNG)
-    replan_times_s : array, optional
-        Replanning instants, drawn as vertical lines.
+    replan_times_s, switch_times_s : sequences of float, s
     """
     times_s, q_des, q = np.asarray(times_s), np.asarray(q_des), np.asarray(q)
+    replan_times_s = () if replan_times_s is None else list(replan_times_s)
+    switch_times_s = () if switch_times_s is None else list(switch_times_s)
     if q.ndim != 2 or q.shape[0] != times_s.shape[0] or q_des.shape != (q.shape[0] - 1, q.shape[1]):
         raise ValueError(f"times_s, q_des, q: expected shapes [T + 1], [T, dof], [T + 1, dof], got "
                          f"{list(times_s.shape)}, {list(q_des.shape)}, {list(q.shape)}")
     dof = q.shape[1]
-    fig, axes = plt.subplots(dof, 1, figsize=(7, 1.6 * dof), sharex=True)
+    fig, axes = plt.subplots(dof, 1, figsize=(8, 1.3 * dof + 1.3), sharex=True, layout="constrained")
     axes = np.atleast_1d(axes)
+    dt = float(times_s[1] - times_s[0]) if times_s.size > 1 else 1.0
+    replan_label = "replanning (k = " + ", ".join(str(int(round(t / dt))) for t in replan_times_s) + ")"
+    switch_label = "goal switch (k = " + ", ".join(str(int(round(t / dt))) for t in switch_times_s) + ")"
     for j, ax in enumerate(axes):
-        ax.plot(times_s[:-1], q_des[:, j], "--", color="tab:orange", label="desired")
-        ax.plot(times_s, q[:, j], "-", color="tab:blue", label="executed")
-        for t in [] if replan_times_s is None else replan_times_s:
-            ax.axvline(t, color="0.7", lw=0.8)
+        ax.plot(times_s[:-1], q_des[:, j], "--", color="tab:orange", lw=1.4, label="desired")
+        ax.plot(times_s, q[:, j], "-", color="tab:blue", lw=1.2, label="executed")
+        _marker_lines(ax, replan_times_s, "0.55", replan_label, lw=1.0)
+        _marker_lines(ax, switch_times_s, "tab:red", switch_label, lw=1.6, ls="--")
         ax.set_ylabel(f"q{j + 1} [rad]")
-    axes[0].legend(loc="best", fontsize="small")
+        ax.grid(alpha=0.25)
     axes[-1].set_xlabel("t [s]")
+    axes[-1].set_xlim(times_s[0], times_s[-1])
+    top = axes[0].secondary_xaxis("top", functions=(lambda t: t / dt, lambda k: k * dt))
+    top.set_xlabel("control step k")
+    axes[-1].legend(loc="upper center", bbox_to_anchor=(0.5, -0.45), ncol=4, fontsize="small", frameon=False)
     if title:
-        axes[0].set_title(title)
-    fig.tight_layout()
+        fig.suptitle(title, fontsize="medium")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
