@@ -102,3 +102,12 @@ def test_throttled_log_holds_back_repeats():
     log = convert.ThrottledLog(lines.append, period_s=60.0)
     assert log("k", "a") and not log("k", "a") and log("j", "b")
     assert lines == ["a", "b"] and log.suppressed == {"k": 1}
+
+
+def test_throttled_logs_of_two_severities_share_one_rclpy_logger():
+    """rclpy refuses a second severity at one call site ("Logger severity cannot be changed between
+    calls"): sim_node's info and warning ThrottledLogs on the node's logger once killed it."""
+    from rclpy.logging import get_logger
+    logger = get_logger("throttled_log_test")
+    info, warn, error = (convert.ThrottledLog(fn) for fn in (logger.info, logger.warning, logger.error))
+    assert info("applied") and warn("refused") and error("diverged") and info("applied again")

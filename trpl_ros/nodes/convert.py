@@ -329,5 +329,21 @@ class ThrottledLog:
             return False
         held = self.suppressed.pop(key, 0)
         self._last[key] = now
-        self.log_fn(text + (f" ({held} similar messages suppressed)" if held else ""))
+        self._emit(text + (f" ({held} similar messages suppressed)" if held else ""))
         return True
+
+    def _emit(self, line: str) -> None:
+        # rclpy binds each call site (file, function, line) to the first severity logged there
+        # and raises ValueError on another one: an info and a warning ThrottledLog of the same
+        # node logger must not share this line, so each severity gets its own.
+        name = getattr(self.log_fn, "__name__", "")
+        if name == "info":
+            self.log_fn(line)
+        elif name == "warning" or name == "warn":
+            self.log_fn(line)
+        elif name == "error":
+            self.log_fn(line)
+        elif name == "debug":
+            self.log_fn(line)
+        else:
+            self.log_fn(line)
