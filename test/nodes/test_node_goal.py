@@ -185,3 +185,53 @@ def test_bad_goals_are_refused_counted_and_change_nothing(spawn, python, probe):
         assert log.count(line) == 1, f"{line!r} logged {log.count(line)} times"
     assert endpoint("task/goal").fields["header.frame_id"]["value"] == WORLD_FRAME  # the schema says what the sim checks
     assert ctrl.alive()
+
+
+def test_await_goal_holds_step_0_until_a_goal_is_applied_and_times_out_with_one_line(spawn, python, probe):
+    """``await_goal_s`` (lockstep): the episode's first command is held until a goal is applied,
+    whatever the wait; the first state goes out again for a late subscriber; with no goal the wait
+    ends after ``await_goal_s`` with one line and ``goal_waits_timed_out``."""
+    horizon, wait_s = 30, 2.0
+    sim = spawn("sim", *node_cmd(python, "sim_node", task=TASK, task_overrides={"horizon": horizon},
+                                 auto_start=False, await_goal_s=wait_s, resend_after_s=0.2))
+    ctrl = spawn("ctrl", *node_cmd(python, "controller_node", task=TASK))
+    wait_ready(sim, ctrl)
+    p = probe()
+    observations = p.record("task/observation")
+    rewards = p.record("task/reward")
+    p.advertise("task/goal")
+    dt_ns = make_task(TASK).control_dt_ns
+
+    def steps_seen(episode):
+        return [k for m in observations
+                for ep, k, _ in [convert.read_tagged_array(m, "task/observation", "", min_size=2)] if ep == episode]
+
+    def ended(episode):
+        return any(ep == episode and (data[3] or data[4])
+                   for m in rewards for ep, _, data in [convert.read_tagged_array(m, "task/reward", "", min_size=6)])
+
+    first = convert.parse_episode(p.call("sim/reset", Trigger.Request()).message, "sim/reset", "")
+    p.spin_for(1.0)  # the controller answers at once; the sim holds that answer
+    seen = steps_seen(first)
+    assert set(seen) == {0} and len(seen) >= 3 and not rewards, (seen, sim.log())  # resent, not stepped
+    p.publish("task/goal", convert.make_goal_pose(GOAL_POS, GOAL_QUAT, WORLD_FRAME, GOAL_STEP * dt_ns))
+    assert p.spin_until(lambda: ended(first), 30.0), sim.log()
+    goals = observed_goals(observations, first)
+    assert sorted(goals) == list(range(horizon))
+    assert all(np.array_equal(goals[k][0], GOAL_POS) == (k >= GOAL_STEP) for k in goals)
+
+    second = convert.parse_episode(p.call("sim/reset", Trigger.Request()).message, "sim/reset", "")
+    p.spin_for(wait_s / 2)
+    assert set(steps_seen(second)) == {0}, sim.log()
+    line = (f"await_goal_s: no task/goal for episode {second} within {wait_s:g} s; episode {second} runs with "
+            "its drawn goal")
+    assert sim.wait_for_log(line, 10.0), sim.log()
+    assert p.spin_until(lambda: ended(second), 30.0), sim.log()
+    assert sorted(steps_seen(second))[-1] == horizon - 1
+
+    sim.stop()
+    log = sim.log_path.read_text()
+    stats = json.loads(next(l for l in log.splitlines() if l.startswith("sim_node stats:"))[len("sim_node stats:"):])
+    assert stats["goal_waits"] == 2 and stats["goal_waits_timed_out"] == 1 and stats["goals_applied"] == 1, stats
+    assert log.count(line) == 1
+    assert ctrl.alive()

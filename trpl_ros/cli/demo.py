@@ -128,12 +128,12 @@ def node_parameters(skill_meta: dict, checkpoint: Path, namespaces: list[str], e
     for s, (ns, n) in enumerate(zip(namespaces, episodes)):
         params[_node_name(ns, "sim_node")] = {"ros__parameters": {
             "task": sim_task, "task_overrides": overrides, "mode": "lockstep", "auto_start": False,
-            "seed": eval_seed + s}}
+            "seed": eval_seed + s,
+            # each episode waits at step 0 for goal_switch_node's goal (the switch never races the sim)
+            "await_goal_s": 5.0 if goal_from_topic else 0.0}}
         if goal_from_topic:
             params[_node_name(ns, "goal_switch_node")] = {"ros__parameters": {
-                "task": task, "task_overrides": overrides, "hold_until_delivered": True,
-                # the sim and the demo's recorder
-                "min_goal_subscribers": 2}}
+                "task": task, "task_overrides": overrides}}
         params[_node_name(ns, "controller_node")] = {"ros__parameters": {
             "task": task, "task_overrides": overrides, "gains": "task", "require_trajectory": True,
             "publish_diagnostics": True}}
@@ -525,7 +525,7 @@ def evaluate_through_nodes(checkpoint: Path, namespaces: list[str], episodes: li
         # first; once the recorder hears them, plus a margin for the publishers' side of the
         # match, the planners, whose first reset starts the episodes. Each planner's first episodes
         # are a warm-up that is not scored: it absorbs the planner's own publishers matching late.
-        # A goal_switch_node holds each sim at step 0 of every episode until its goal is delivered.
+        # With a goal_switch_node each sim waits at step 0 of every episode until its goal is applied.
         for stage, (nodes, topics) in enumerate(stages):
             for ns in namespaces:
                 for node in nodes:

@@ -25,7 +25,11 @@ context's x/y ranges on the table, yaw only; reach inside the goal box); the bui
 ``box_pushing_goal_switch`` enters through the same ``PandaSim.set_goal``. A refused goal
 (NaN/inf, another frame, outside the task's range, after the episode's last step, no episode
 running) costs one throttled line and a count (``goals_refused`` in the stats); the episode
-keeps the goal in force.
+keeps the goal in force. With ``await_goal_s > 0`` (lockstep) every episode waits at step 0,
+its first command held, until a goal is applied to it (or ``await_goal_s`` passes: one line,
+``goal_waits_timed_out``), so a goal published for a later step (goal_switch_node's switch) is in
+the sim before the episode moves; the first state is published again every ``resend_after_s``
+meanwhile, for a goal publisher that joined late.
 
 Either mode: a diverging simulation (NaN/inf or a MuJoCo warning) is reported, the episode ends
 with ``diverged = 1`` on task/reward, and the physics is reset to the episode's start.
@@ -62,6 +66,9 @@ DEFAULTS = {
                             # RolloutPool.run does for episode i, so contexts and goal switches match.
     "resend_after_s": 0.5,      # lockstep: publish an unanswered state again after this wall time
     "stall_s": 5.0,             # lockstep: end a started episode whose state is unanswered this long (0 = never)
+    "await_goal_s": 0.0,        # lockstep: hold each episode at step 0 until a task/goal is applied to it, at
+                                # most this long (0 = off). A goal publisher that switches mid-episode
+                                # (goal_switch_node) then never races the sim to the switch step.
     "realtime_factor": 1.0,     # realtime: sim seconds per wall second
     "watchdog_s": 0.02,         # realtime: command older than this (sim time) -> safe hold
     "hold_kd": [],              # safe-hold damping [7], N m s/rad; empty = the task's PD damping
@@ -96,6 +103,8 @@ class SimNode(Node):
         self.active = False          # an episode is running (lockstep: states are being answered)
         self.paused = False
         self.held: np.ndarray | None = None  # lockstep: a command that arrived while paused
+        self.awaiting_goal = False           # lockstep, await_goal_s > 0: step 0 waits for a task/goal
+        self.await_since = 0.0
         self.last_tau = np.zeros(7)
         self.cmd_tau: np.ndarray | None = None    # realtime: latest command (N m)
         self.cmd_answers_ns = -1                   # realtime: the state time it answers
@@ -108,7 +117,7 @@ class SimNode(Node):
         self.cmd_order = convert.StampOrder()
         self.stats = {"steps": 0, "resent": 0, "safe_hold_steps": 0, "diverged": 0,
                       "goals_applied": 0, "goals_refused": 0,
-                      "stalled": 0}
+                      "stalled": 0, "goal_waits": 0, "goal_waits_timed_out": 0}
         self.published_wall = np.zeros(256)   # wall time (monotonic s) state k went out, at k % 256
         self.rt_age_s: list[float] = []       # realtime: wall age of each applied command
         self.rt_missed = 0                    # realtime: ticks whose command answers an older state
@@ -128,7 +137,10 @@ class SimNode(Node):
         self.add_on_set_parameters_callback(self._check_params)
 
         if self.lockstep:
-            self.create_timer(max(0.05, self.p["resend_after_s"] / 2), self._resend)
+            period = max(0.05, self.p["resend_after_s"] / 2)
+            if self.p["await_goal_s"] > 0:
+                period = min(period, max(0.01, self.p["await_goal_s"] / 10))
+            self.create_timer(period, self._resend)
         else:
             period = self.task.control_dt_s / float(self.p["realtime_factor"])
             self.create_timer(period, self._tick)
@@ -166,7 +178,16 @@ class SimNode(Node):
         self.episode_return = 0.0
         self.cmd_tau, self.cmd_answers_ns = None, -1
         self.stepped_at = time.monotonic()
+        self.awaiting_goal = self.lockstep and self.p["await_goal_s"] > 0
+        self.await_since = self.stepped_at
+        self.stats["goal_waits"] += int(self.awaiting_goal)
         self._publish_state()
+
+    def _release_held(self) -> None:
+        """Step the command held at the current state once nothing holds it any more."""
+        if self.held is not None and not self.paused and not self.awaiting_goal:
+            tau, self.held = self.held, None
+            self._advance(tau)
 
     def on_reset(self, request, response):
         ctx = common.list_param(self, "reset_context")
@@ -192,9 +213,7 @@ class SimNode(Node):
         self.paused = bool(request.data)
         response.success = True
         response.message = "paused" if self.paused else "running"
-        if not self.paused and self.held is not None:
-            tau, self.held = self.held, None
-            self._advance(tau)
+        self._release_held()
         return response
 
     def on_step(self, request, response):
@@ -238,7 +257,7 @@ class SimNode(Node):
                 self.warn("joint_commands_stamp", f"joint_commands: stamp {c.stamp_ns} ns does not answer "
                           f"the current state at {t_k} ns (episode {self.episode}); {action}")
                 return
-            if self.paused:
+            if self.paused or self.awaiting_goal:
                 self.held = c.effort
                 return
             self._advance(c.effort)
@@ -287,6 +306,9 @@ class SimNode(Node):
         self.stats["goals_applied"] += 1
         self.info(f"task/goal: episode {self.episode}: goal {np.round(goal.pos, 6).tolist()} m, "
                   f"(w, x, y, z) {np.round(goal.quat, 6).tolist()} in force from step {at_step}")
+        if self.awaiting_goal:
+            self.awaiting_goal = False
+            self._release_held()
 
     def _refuse_goal(self, line: str) -> None:
         self.stats["goals_refused"] += 1
@@ -340,6 +362,7 @@ class SimNode(Node):
 
     def _advance(self, tau: np.ndarray) -> None:
         k = self.sim.step_index
+        self.awaiting_goal = False  # (a sim/step while paused steps past the wait, too)
         out = self.sim.step(tau)
         self.stats["steps"] += 1
         self.stepped_at = time.monotonic()
@@ -387,6 +410,19 @@ class SimNode(Node):
         self.pub_clock.publish(Clock(clock=convert.ns_to_stamp(t_ns)))
 
     def _resend(self) -> None:
+        if self.awaiting_goal:
+            now = time.monotonic()
+            if now - self.await_since > self.p["await_goal_s"]:
+                self.awaiting_goal = False
+                self.stats["goal_waits_timed_out"] += 1
+                self.warn("await_goal", f"await_goal_s: no task/goal for episode {self.episode} within "
+                          f"{self.p['await_goal_s']:g} s; episode {self.episode} runs with its drawn goal (is "
+                          "goal_switch_node running and subscribed to task/observation?)")
+                self.stepped_at = now
+                self._release_held()
+            elif now - self.published_at > self.p["resend_after_s"]:
+                self._publish_state()  # a goal publisher that joined late still sees step 0
+            return
         stall = float(self.p["stall_s"])
         if (self.active and not self.paused and self.held is None and stall > 0 and self.sim.step_index > 0
                 and time.monotonic() - self.stepped_at > stall):
