@@ -323,26 +323,26 @@ def plot_top_view(box_pose: np.ndarray, tip: np.ndarray, goals: list, path: str 
 
 
 def render_video(task, q: np.ndarray, goal: np.ndarray, path: str | Path, box_pose: np.ndarray | None = None,
-                 fps: float = 25.0, size=(320, 400), goal_quat: np.ndarray | None = None) -> tuple[Path | None, str]:
+                 fps: float = 25.0, size=(360, 480), goal_quat: np.ndarray | None = None) -> tuple[Path | None, str]:
     """Render joint positions q [N, 7] (rad, one row per control step) as a GIF with MuJoCo's
-    offscreen renderer; ``goal`` [3] or [M, 3] m (the goal in force per step: a switch moves the
-    marker) and ``goal_quat`` [M, 4] place the goal marker, ``box_pose`` [N, 7] (pos, quat) the
-    box; rows past M (or N) repeat the last. Returns (path, "") or (None, reason) when rendering
-    is unavailable (no OpenGL)."""
+    offscreen renderer, in the task's scene dressed for viewing (``render_scene.render_model``:
+    floor, table, lights; the same joints and mocap bodies as the physics scene); ``goal`` [3] or
+    [M, 3] m (the goal in force per step: a switch moves the marker) and ``goal_quat`` [M, 4]
+    place the goal marker, ``box_pose`` [N, 7] (pos, quat) the box; rows past M (or N) repeat the
+    last. An MP4 beside the GIF is written too when imageio has a video writer (pyav or
+    imageio-ffmpeg). Returns (path, "") or (None, reason) when rendering is unavailable (no
+    OpenGL)."""
     try:
         import imageio.v2 as imageio
         import mujoco
 
-        from trpl_ros.sim.robot import load_models
+        from trpl_ros.cli.render_scene import WORKSPACE_CAMERA, frame, render_model
 
-        model, _ = load_models(task.scene)
+        model = render_model(task.scene)
         data = mujoco.MjData(model)
         renderer = mujoco.Renderer(model, *size)
     except Exception as err:  # no GL context (EGL/OSMesa missing, no display): video is optional
         return None, f"{type(err).__name__}: {err}".splitlines()[0]
-    camera = mujoco.MjvCamera()
-    camera.lookat[:] = (0.35, 0.0, 0.3)
-    camera.distance, camera.azimuth, camera.elevation = 1.6, 135.0, -25.0
     every = max(1, round(1.0 / (fps * task.control_dt_s)))
     frames = []
     goal = np.atleast_2d(np.asarray(goal, dtype=float))
@@ -355,11 +355,14 @@ def render_video(task, q: np.ndarray, goal: np.ndarray, path: str | Path, box_po
         if box_pose is not None and model.nq >= 14:
             data.qpos[7:14] = box_pose[min(k, len(box_pose) - 1)]
         mujoco.mj_forward(model, data)
-        renderer.update_scene(data, camera)
-        frames.append(renderer.render().copy())
+        frames.append(frame(renderer, model, data, WORKSPACE_CAMERA))
     renderer.close()
     path = Path(path)
     imageio.mimsave(path, frames, duration=1000.0 * every * task.control_dt_s, loop=0)
+    try:  # optional: only with a video plugin installed
+        imageio.mimsave(path.with_suffix(".mp4"), frames, fps=1.0 / (every * task.control_dt_s))
+    except Exception:  # noqa: BLE001 (no writer for .mp4: the GIF is the artifact)
+        path.with_suffix(".mp4").unlink(missing_ok=True)
     return path, ""
 
 
