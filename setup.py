@@ -37,7 +37,7 @@ setup(
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
     # skills/: shipped skill checkpoints (trpl_ros.cli.goal_switch_eval.SHIPPED_SKILL)
-    package_data={PACKAGE: ["sim/assets/*.xml", "sim/assets/**/*.xml", "skills/*.safetensors"]},
+    package_data={PACKAGE: ["sim/assets/*.xml", "sim/assets/**/*.xml", "skills/*.safetensors", "skills/*.json"]},
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
@@ -45,6 +45,8 @@ setup(
         *tree("config"),
         *tree("msg_schemas"),
         *tree("launch"),
+        # shipped skills (trpl_ros.skills): also where a ROS user looks for a package's data
+        ("share/" + PACKAGE + "/skills", sorted(glob("trpl_ros/skills/*.safetensors")) + ["trpl_ros/skills/skills.json"]),
     ],
     install_requires=["setuptools"],
     zip_safe=False,

@@ -5,5 +5,5 @@ stack_nodes: [sim_node, controller_node, planner_node]
 shared_nodes: []
 params_file: suite.yaml
 node_args:
-  planner_node: ["-p", "policy_checkpoint:=runs/mp3_box_pushing_dense/checkpoints/latest.safetensors", "-p", "episodes:=10", "-p", "deterministic:=true"]
+  planner_node: ["-p", "policy_checkpoint:=box_pushing_mp3", "-p", "episodes:=10", "-p", "deterministic:=true"]
 stop_timeout_s: 5.0

@@ -1,6 +1,6 @@
 /**/planner_node:
   ros__parameters:
-    policy_checkpoint: runs/mp3_box_pushing_dense/checkpoints/latest.safetensors
+    policy_checkpoint: box_pushing_mp3   # a shipped skill (trpl_ros/skills) or a checkpoint path
     episodes: 10
     seed: 0
     deterministic: true

@@ -2,6 +2,7 @@
 saved policy, whatever kind of run wrote it.
 
     evaluate --checkpoint runs/x/checkpoints/best.safetensors [--episodes N] [--seed N]
+    evaluate --checkpoint box_pushing_mp3      # a shipped skill by name (trpl_ros/skills)
 
 The checkpoint's own JSON metadata says what it holds (the file name never does):
 
@@ -31,6 +32,7 @@ from typing import Any, Callable, Optional
 import torch
 
 from trpl_ros.learning.checkpoint import CheckpointError, load_checkpoint, load_module
+from trpl_ros.skills import resolve as resolve_skill
 from trpl_ros.learning.config import ConfigError, ExperimentConfig, from_dict
 
 def checkpoint_kind(meta: dict[str, Any]) -> str:
@@ -149,7 +151,8 @@ def evaluate_checkpoint(path: str | Path, episodes: Optional[int] = None,
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="evaluate", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--checkpoint", type=Path, required=True, help="checkpoint file (.safetensors)")
+    ap.add_argument("--checkpoint", required=True,
+                    help="checkpoint file (.safetensors) or a shipped skill's name (trpl_ros/skills/skills.json)")
     ap.add_argument("--episodes", type=int,
                     help="episodes, one per environment copy (default: the run's trainer.eval_episodes)")
     ap.add_argument("--seed", type=int, help="evaluation seed (default: the run's seed)")
@@ -158,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"evaluate: error: --episodes: expected a positive int, got {args.episodes}", file=sys.stderr)
         return 2
     try:
-        summary = evaluate_checkpoint(args.checkpoint, args.episodes, args.seed)
+        summary = evaluate_checkpoint(resolve_skill(args.checkpoint, "--checkpoint"), args.episodes, args.seed)
     except (ConfigError, CheckpointError, ValueError) as err:
         print(f"evaluate: error: {str(err).splitlines()[0] if str(err) else type(err).__name__}", file=sys.stderr)
         return 2

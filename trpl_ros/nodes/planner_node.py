@@ -9,8 +9,8 @@ one) and publishes the segment on ``planner/joint_trajectory``. Rewards are summ
 with the same numpy reduction the rollout workers use; at the episode's end one record goes to
 ``learner/episodes`` (safetensors bytes, msg_schemas/learner_episodes.yaml).
 
-The policy comes from ``policy_checkpoint`` (a checkpoint path) or, when that is empty, from
-``learner/policy``; a new policy is swapped in between episodes, never during one. With a policy
+The policy comes from ``policy_checkpoint`` (a checkpoint path, or the name of a shipped skill:
+``trpl_ros.skills``, e.g. ``box_pushing_mp3``) or, when that is empty, from ``learner/policy``; a new policy is swapped in between episodes, never during one. With a policy
 key (``policy_key_file`` or ``$TRPL_POLICY_KEY_FILE``, see ``policy_auth``) only payloads signed
 with that key are installed; unsigned or wrongly signed ones are refused (one throttled line,
 counted, the counts printed at exit). The learner
@@ -46,9 +46,10 @@ from trpl_ros.nodes.contract import joint_names
 from trpl_ros.nodes.episode_record import encode_episode
 from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
 from trpl_ros.sim.tasks import make_task
+from trpl_ros.skills import resolve as resolve_skill
 
 DEFAULTS = {
-    "policy_checkpoint": "",   # checkpoint path; empty = wait for learner/policy
+    "policy_checkpoint": "",   # checkpoint path or shipped skill name; empty = wait for learner/policy
     "policy_key_file": "",     # HMAC key of learner/policy; empty = $TRPL_POLICY_KEY_FILE; neither = unsigned accepted
     "episodes": 1,             # episodes to run, then exit (0 = run until stopped)
     "seed": 0,                 # episode i resets with default_rng([seed, i]); weights from torch seed
@@ -88,6 +89,7 @@ class PlannerNode(Node):
         self.busy = False
         self.done_at: float | None = None
         self.latency_s: list[float] = []
+        self.outcomes: list[tuple[bool, float]] = []  # (success, return) of each recorded episode
         self.last_traj = None         # the running episode's last segment (republished to a new reader)
         self.traj_readers = 0
         self.progress_at = 0.0        # wall time of the running episode's reset or last task/reward
@@ -105,7 +107,7 @@ class PlannerNode(Node):
 
         if self.p["policy_checkpoint"]:
             try:
-                path = self.p["policy_checkpoint"]
+                path = resolve_skill(self.p["policy_checkpoint"])
                 self._install(load_skill(path), "checkpoint", int(read_meta(path).get("iteration", 0)))
             except CheckpointError as err:
                 raise ValueError(f"policy_checkpoint: {err}") from None
@@ -190,7 +192,7 @@ class PlannerNode(Node):
             # late, or acks in flight): linger until it is acknowledged, at most linger_s.
             if self.done_at is None:
                 self.done_at = time.monotonic()
-                self.get_logger().info(f"all {self.index} episodes done")
+                self.get_logger().info(f"all {self.index} episodes done{self._outcome_summary()}")
             delivered = (self.pub_rec.get_subscription_count() > 0
                          and self.pub_rec.wait_for_all_acked(Duration(seconds=0)))
             if delivered or time.monotonic() - self.done_at > self.p["linger_s"]:
@@ -326,11 +328,21 @@ class PlannerNode(Node):
             self.pub_rec.publish(UInt8MultiArray(data=encode_episode(ep["sampler"].records, ep["starts"],
                                                                      seg_returns, meta)))
             self.sequence += 1
+            self.outcomes.append((meta["success"], float(total)))
             self.get_logger().info(f"episode {ep['index']} (sim episode {self.episode}) done: return {float(total)!r}, "
                                    f"policy version {ep['version']}, sequence {meta['sequence']}")
         ep["done"] = True
         self.busy = False
         self.episode = self.last_traj = None
+
+
+    def _outcome_summary(self) -> str:
+        if not self.outcomes:
+            return ""
+        wins = sum(ok for ok, _ in self.outcomes)
+        n = len(self.outcomes)
+        mean = float(np.mean([r for _, r in self.outcomes]))
+        return f": success {wins}/{n} ({wins / n:.2f}), mean return {mean:.6g}"
 
 
 def payload_version(data: bytes) -> int:
