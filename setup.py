@@ -37,7 +37,7 @@ setup(
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
     # skills/: shipped skill checkpoints (trpl_ros.cli.goal_switch_eval.SHIPPED_SKILL)
-    package_data={PACKAGE: ["sim/assets/*.xml", "sim/assets/**/*.xml", "skills/*.safetensors"]},
+    package_data={PACKAGE: ["robot/assets/*.xml", "robot/assets/**/*.xml", "skills/*.safetensors"]},
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),

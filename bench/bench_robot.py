@@ -22,7 +22,8 @@ import mujoco
 import numpy as np
 
 from trpl_ros.control import DEFAULT_CONTROL_DT_S, GAINS_DEFAULT, PDGravityController
-from trpl_ros.sim.robot import HOME_Q, SCENES, TIMESTEP_S, load_models
+from trpl_ros.robot import HOME_Q, SCENES, TIMESTEP_S
+from trpl_ros.robot.models import load_models
 
 
 def _steps_per_second(mj_model, data, controller, decimation, n_steps, hold_torque):

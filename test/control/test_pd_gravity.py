@@ -7,8 +7,8 @@ import pytest
 
 from trpl_ros.control import (DEFAULT_CONTROL_DT_S, GAINS_1KHZ, GAINS_DEFAULT,
                               GAINS_THESIS_50HZ, PDGravityController)
-from trpl_ros.sim.robot import (HOME_Q, N_JOINTS, Q_MAX, Q_MIN, TAU_MAX, TIMESTEP_S,
-                                load_models, scene_path)
+from trpl_ros.robot import HOME_Q, N_JOINTS, Q_MAX, Q_MIN, TAU_MAX, TIMESTEP_S, scene_path
+from trpl_ros.robot.models import load_models
 
 
 @pytest.fixture(scope="module")

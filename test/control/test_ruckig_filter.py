@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from trpl_ros.control import RuckigFilter, plan_move
-from trpl_ros.sim.robot import HOME_Q, JERK_MAX, Q_MAX, Q_MIN, QD_MAX, QDD_MAX
+from trpl_ros.robot import HOME_Q, JERK_MAX, Q_MAX, Q_MIN, QD_MAX, QDD_MAX
 
 DT = 0.01
 # Ruckig's profiles meet the limits to within its numerical tolerance (~1e-12 relative);

@@ -25,7 +25,7 @@ from trpl_ros.nodes import convert
 from trpl_ros.nodes.contract import endpoint
 from trpl_ros.nodes.episode_record import decode_episode
 from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
-from trpl_ros.sim.robot import WORLD_FRAME
+from trpl_ros.robot import WORLD_FRAME
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import make_task
 from trpl_ros.sim.tasks.rewards import yaw_quaternion

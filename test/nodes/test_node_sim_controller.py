@@ -16,7 +16,7 @@ from std_srvs.srv import SetBool, Trigger
 from nodes_stack import node_cmd, wait_ready
 from trpl_ros.nodes import convert
 from trpl_ros.nodes.contract import joint_names
-from trpl_ros.sim.robot import HOME_Q
+from trpl_ros.robot import HOME_Q
 from trpl_ros.sim.tasks import make_task
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]

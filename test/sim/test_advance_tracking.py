@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from trpl_ros.control import GAINS_THESIS_50HZ, PDGravityController
-from trpl_ros.sim.robot import TAU_MAX
+from trpl_ros.robot import TAU_MAX
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import make_task
 

@@ -7,7 +7,7 @@ import pytest
 
 from trpl_ros.learning.mp import ProDMP
 from trpl_ros.sim.planning import plan_segment, segment_length
-from trpl_ros.sim.robot import load_models
+from trpl_ros.robot.models import load_models
 from trpl_ros.sim.rollout import RolloutConfig, RolloutPool
 from trpl_ros.sim.tasks import box_pushing, make_task, rewards
 

@@ -3,7 +3,9 @@
 import numpy as np
 
 from trpl_ros.learning.mp import ProDMP
-from trpl_ros.sim.robot import HOME_Q, load_models, solve_ik
+from trpl_ros.robot import HOME_Q
+from trpl_ros.robot.kinematics import solve_ik
+from trpl_ros.robot.models import load_models
 from trpl_ros.sim.rollout import RolloutConfig, RolloutPool, evaluate
 from trpl_ros.sim.tasks import make_task
 

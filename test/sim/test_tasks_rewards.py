@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from trpl_ros.sim.robot import Q_MAX, Q_MIN, QD_MAX, ROD_DOWN_ROT
+from trpl_ros.robot import Q_MAX, Q_MIN, QD_MAX, ROD_DOWN_ROT
 from trpl_ros.sim.tasks import TASK_NAMES, GoalSchedule, Goal, Readings, make_task, rewards
 from trpl_ros.sim.tasks import box_pushing, reach
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from trpl_ros.control import GAINS_THESIS_50HZ, PDGravityController
-from trpl_ros.sim import timing
-from trpl_ros.sim.robot import ROD_DOWN_ROT
+from trpl_ros.control import timing
+from trpl_ros.robot import ROD_DOWN_ROT
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import box_pushing, make_task
 from trpl_ros.sim.tasks.rewards import yaw_quaternion

@@ -25,7 +25,8 @@ import pinocchio  # noqa: E402
 
 from trpl_ros.cli.recording import EpisodeTrace  # noqa: E402
 from trpl_ros.learning.plots import plot_desired_vs_executed  # noqa: E402
-from trpl_ros.sim.robot import TAU_MAX, rod_tip_position  # noqa: E402
+from trpl_ros.robot import TAU_MAX  # noqa: E402
+from trpl_ros.robot.kinematics import rod_tip_position  # noqa: E402
 
 # Where the goal (and the box) sit in each task family's full observation (docs/tasks.md):
 # reach [20|21]: q, qd, rod tip, goal [, phase]; box pushing [28]: q, qd, box pos, box quat,
@@ -333,7 +334,7 @@ def render_video(task, q: np.ndarray, goal: np.ndarray, path: str | Path, box_po
         import imageio.v2 as imageio
         import mujoco
 
-        from trpl_ros.sim.robot import load_models
+        from trpl_ros.robot.models import load_models
 
         model, _ = load_models(task.scene)
         data = mujoco.MjData(model)

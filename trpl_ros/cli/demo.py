@@ -462,7 +462,7 @@ class TopicRecorder:
                 seg = convert.read_trajectory(msg, topic, self.names)
                 d["segments"].setdefault(seg.episode, []).append(seg)
             elif topic == "task/goal":
-                from trpl_ros.sim.robot import WORLD_FRAME
+                from trpl_ros.robot import WORLD_FRAME
 
                 d["goals"].append(convert.read_goal_pose(msg, topic, WORLD_FRAME, "not recorded"))
             else:
@@ -585,13 +585,13 @@ def write_artifacts(run_dir: Path, checkpoint: Path, traces: dict, rows: list[di
     from trpl_ros.cli import artifacts as art
     from trpl_ros.cli.recording import write_bag
     from trpl_ros.learning.checkpoint import read_meta
-    from trpl_ros.sim.robot import load_models
+    from trpl_ros.robot.kinematics import load_pinocchio_model
     from trpl_ros.sim.tasks import make_task
 
     skill = read_meta(checkpoint)["skill"]
     task = make_task(skill["task"], **skill["task_overrides"])
     boxed = task.name.startswith("box_pushing")
-    pin_model = load_models("arm")[1]
+    pin_model = load_pinocchio_model()
     figures, flat, tips, goals, finals, boxes = [], [], [], [], [], []
     mismatch = 0.0
     for s, ns in enumerate(namespaces):

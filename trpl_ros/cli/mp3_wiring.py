@@ -19,7 +19,7 @@ from trpl_ros.control import PDGravityController
 from trpl_ros.learning.mp3_config import MP3ExperimentConfig
 from trpl_ros.learning.mp3_skill import Skill
 from trpl_ros.learning.mp3_trainer import MP3Trainer, evaluate_mean_weights
-from trpl_ros.sim import robot
+from trpl_ros.robot.models import load_models
 from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
 from trpl_ros.sim.rollout import RolloutConfig, RolloutPool
 from trpl_ros.sim.simulator import PandaSim
@@ -79,7 +79,7 @@ def record_episodes(config: RolloutConfig, policy: Callable, mp, num_episodes: i
     instant with all running episodes, as ``RolloutPool.run`` calls it.
     """
     task = make_task(config.task, **config.task_overrides)
-    models = robot.load_models(task.scene)
+    models = load_models(task.scene)
     sims = [PandaSim(task, models=models) for _ in range(num_episodes)]
     kp, kd = config.gains(task)
     controller = PDGravityController(sims[0].pin_model, kp, kd)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trpl_ros.sim.robot import JOINT_NAMES
+from trpl_ros.robot import JOINT_NAMES
 
 BAG_STORAGE = "mcap"
 """Storage plugin of the bags written here (``rosbags.rosbag2.StoragePlugin.MCAP``)."""

@@ -24,7 +24,7 @@ import numpy as np
 import pinocchio
 
 from trpl_ros.control._checks import finite_array, positive_scalar, positive_vector
-from trpl_ros.sim.robot import N_JOINTS, TAU_MAX
+from trpl_ros.robot import N_JOINTS, TAU_MAX
 
 _SHAPE = (N_JOINTS,)
 
@@ -85,7 +85,7 @@ class PDGravityController:
     Parameters
     ----------
     pin_model : pinocchio.Model
-        The arm model of ``trpl_ros.sim.robot.load_models`` (nv = 7).
+        The arm model of ``trpl_ros.robot.kinematics.load_pinocchio_model`` (nv = 7).
     kp, kd : array, shape [7]
         Stiffness in N m/rad and damping in N m s/rad, each >= 0.
     tau_max : array, shape [7]

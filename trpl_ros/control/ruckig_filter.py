@@ -16,7 +16,7 @@ import numpy as np
 import ruckig
 
 from trpl_ros.control._checks import finite_array, positive_scalar, positive_vector
-from trpl_ros.sim.robot import JERK_MAX, N_JOINTS, Q_MAX, Q_MIN, QD_MAX, QDD_MAX
+from trpl_ros.robot import JERK_MAX, N_JOINTS, Q_MAX, Q_MIN, QD_MAX, QDD_MAX
 
 _SHAPE = (N_JOINTS,)
 

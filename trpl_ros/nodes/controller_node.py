@@ -18,19 +18,15 @@ import json
 import numpy as np
 from rclpy.node import Node
 
-from trpl_ros.control import (GAINS_1KHZ, GAINS_100HZ, GAINS_THESIS_50HZ, PDGravityController,
-                              RuckigFilter, TrajectorySampler)
+from trpl_ros.control import PDGravityController, RuckigFilter, TrajectorySampler
+from trpl_ros.control.gains import GAIN_PRESETS, task_gains
+from trpl_ros.control.timing import ns_to_s
 from trpl_ros.nodes import common, convert
 from trpl_ros.nodes.contract import joint_names
-from trpl_ros.sim.robot import load_models
-from trpl_ros.sim.rollout import RolloutConfig
-from trpl_ros.sim.tasks import make_task
-from trpl_ros.sim.timing import ns_to_s
-
-GAIN_PRESETS = {"1khz": GAINS_1KHZ, "100hz": GAINS_100HZ, "thesis_50hz": GAINS_THESIS_50HZ}
+from trpl_ros.robot.kinematics import load_pinocchio_model
 
 DEFAULTS = {
-    "gains": "task",             # "task": the gains the rollouts use for `task` (RolloutConfig.gains),
+    "gains": "task",             # "task": the gains the rollouts use for `task` (control.gains.task_gains),
                                  # or a preset name; kp / kd below override either when non-empty
     "task": "reach_dense",
     "task_overrides": "{}",      # JSON object, as the sim node's
@@ -52,16 +48,14 @@ class ControllerNode(Node):
         self.names = joint_names()
         if self.p["gains"] == "task":
             overrides = json.loads(self.p["task_overrides"])
-            task = make_task(self.p["task"], **overrides)
-            kp, kd = RolloutConfig(task=self.p["task"], task_overrides=overrides).gains(task)
+            kp, kd = task_gains(self.p["task"], overrides.get("control_dt_s"))
         elif self.p["gains"] in GAIN_PRESETS:
             kp, kd = GAIN_PRESETS[self.p["gains"]]
         else:
             raise ValueError(f"gains: expected 'task' or one of {sorted(GAIN_PRESETS)}, got {self.p['gains']!r}")
         kp = np.array(self.p["kp"]) if len(self.p["kp"]) else kp
         kd = np.array(self.p["kd"]) if len(self.p["kd"]) else kd
-        _, pin_model = load_models("arm")
-        self.controller = PDGravityController(pin_model, kp, kd)
+        self.controller = PDGravityController(load_pinocchio_model(), kp, kd)
         self.ruckig = RuckigFilter(self.p["ruckig_dt_s"]) if self.p["use_ruckig"] else None
         self.warn = convert.ThrottledLog(self.get_logger().warning)
 

@@ -26,7 +26,7 @@ from rcl_interfaces.srv import GetParameters
 from rclpy.node import Node
 
 from trpl_ros.nodes import common, convert
-from trpl_ros.sim.robot import WORLD_FRAME
+from trpl_ros.robot import WORLD_FRAME
 from trpl_ros.sim.tasks import make_task
 
 DEFAULTS = {

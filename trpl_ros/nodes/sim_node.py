@@ -47,10 +47,11 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from trpl_ros.control import PDGravityController
+from trpl_ros.control.gains import select_gains
 from trpl_ros.nodes import common, convert
 from trpl_ros.nodes.contract import joint_names
-from trpl_ros.sim.robot import WORLD_FRAME, load_models
-from trpl_ros.sim.rollout import RolloutConfig
+from trpl_ros.robot import WORLD_FRAME
+from trpl_ros.robot.kinematics import load_pinocchio_model
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import make_task
 
@@ -91,11 +92,10 @@ class SimNode(Node):
         self.sim = PandaSim(self.task, seed=int(self.p["seed"]))
         self.rng = np.random.default_rng(int(self.p["seed"]))
         self.dt_ns = int(self.task.control_dt_ns)
-        _, pin_model = load_models("arm")
         kd = (np.asarray(self.p["hold_kd"], dtype=float) if self.p["hold_kd"]
-              else RolloutConfig(task=self.p["task"], task_overrides=overrides).gains(self.task)[1])
+              else select_gains(self.task.gains, self.task.control_dt_s)[1])
         self.hold_kd = kd
-        self.safe_hold = PDGravityController(pin_model, np.zeros(7), kd)
+        self.safe_hold = PDGravityController(load_pinocchio_model(), np.zeros(7), kd)
         self.warn = convert.ThrottledLog(self.get_logger().warning)
         self.info = convert.ThrottledLog(self.get_logger().info)
 

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from trpl_ros.control import TrajectorySampler
-from trpl_ros.sim import timing
+from trpl_ros.control import timing
 from trpl_ros.sim.tasks.base import Task
 
 

@@ -28,8 +28,7 @@ import os
 
 import numpy as np
 
-from trpl_ros.control import GAINS_100HZ, GAINS_THESIS_50HZ, PDGains
-from trpl_ros.sim import timing
+from trpl_ros.control.gains import select_gains
 from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
 from trpl_ros.sim.rollout_worker import EpisodeWorker, serve
 from trpl_ros.sim.tasks import make_task
@@ -82,19 +81,7 @@ class RolloutConfig:
 
     def gains(self, task) -> tuple[np.ndarray, np.ndarray]:
         """(kp, kd) for ``task``: the configured ones, the task's, or the period's preset."""
-        if self.kp is not None:
-            return np.asarray(self.kp, dtype=float), np.asarray(self.kd, dtype=float)
-        if task.gains is not None:
-            return task.gains.kp.copy(), task.gains.kd.copy()
-        control_dt_s = task.control_dt_s
-        preset: PDGains
-        for preset in (GAINS_THESIS_50HZ, GAINS_100HZ):
-            if timing.s_to_ns(preset.control_dt_s) == timing.s_to_ns(control_dt_s):
-                return preset.kp.copy(), preset.kd.copy()
-        raise ValueError(
-            f"kp, kd: no gain preset for a control period of {control_dt_s} s (presets: 0.02 s, "
-            f"0.01 s); give the gains explicitly"
-        )
+        return select_gains(task.gains, task.control_dt_s, self.kp, self.kd)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -23,7 +23,7 @@ import numpy as np
 
 from trpl_ros.control import PDGravityController, TrajectorySampler
 from trpl_ros.control.trajectory_sampler import sample_many_batched
-from trpl_ros.sim import robot
+from trpl_ros.robot.models import load_models
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import make_task
 
@@ -41,7 +41,7 @@ class EpisodeWorker:
 
     def __init__(self, task_name: str, task_overrides: dict, kp, kd):
         self.task = make_task(task_name, **task_overrides)
-        self._models = robot.load_models(self.task.scene)
+        self._models = load_models(self.task.scene)
         self.controller = PDGravityController(self._models[1], kp, kd)
         self._sims: dict[int, PandaSim] = {}
         self._returns: dict[int, float] = {}

@@ -33,7 +33,8 @@ import numpy as np
 import pinocchio
 
 from trpl_ros.control import PDGravityController
-from trpl_ros.sim import robot
+from trpl_ros import robot
+from trpl_ros.robot.models import load_models
 from trpl_ros.sim.tasks.base import Goal, GoalSchedule, Readings, Task
 
 _BADQPOS = int(mujoco.mjtWarning.mjWARN_BADQPOS)
@@ -97,13 +98,13 @@ class PandaSim:
     seed : int, optional
         Seeds the generator ``reset`` uses when it is given neither a context nor a generator.
     models : (mujoco.MjModel, pinocchio.Model), optional
-        Reuse loaded models (``robot.load_models(task.scene)``); the MjModel's timestep is set
+        Reuse loaded models (``load_models(task.scene)``); the MjModel's timestep is set
         to the task's physics step, so share it only between sims of tasks with the same one.
     """
 
     def __init__(self, task: Task, seed: int | None = None, models=None):
         self.task = task
-        self.model, self.pin_model = robot.load_models(task.scene) if models is None else models
+        self.model, self.pin_model = load_models(task.scene) if models is None else models
         self.model.opt.timestep = task.physics_dt_s
         self.data = mujoco.MjData(self.model)
         self._pin_data = self.pin_model.createData()

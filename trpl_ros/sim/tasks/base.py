@@ -16,7 +16,7 @@ import dataclasses
 
 import numpy as np
 
-from trpl_ros.sim import timing
+from trpl_ros.control import timing
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,7 +122,7 @@ class Task:
     name : str
         Registry name (``trpl_ros.sim.tasks.make_task``).
     scene : str
-        Scene of ``trpl_ros.sim.robot.load_models``.
+        Scene of ``trpl_ros.robot.models.load_models``.
     horizon : int
         Control steps per episode.
     control_dt_ns, physics_dt_ns : int
@@ -172,7 +172,7 @@ class Task:
         return timing.step_time_s(self.horizon, self.control_dt_ns)
 
     def step_time_s(self, step_index: int) -> float:
-        """Time t_k of control step k, s (``trpl_ros.sim.timing.step_time_s``)."""
+        """Time t_k of control step k, s (``trpl_ros.control.timing.step_time_s``)."""
         if 0 <= step_index <= self.horizon:
             return self._step_times_s[step_index]
         return timing.step_time_s(step_index, self.control_dt_ns)

@@ -40,8 +40,9 @@ import math
 
 import numpy as np
 
-from trpl_ros.control import GAINS_THESIS_50HZ
-from trpl_ros.sim.robot import HOME_Q, ROD_DOWN_ROT, solve_ik
+from trpl_ros.control.gains import tuned_gains
+from trpl_ros.robot import HOME_Q, ROD_DOWN_ROT
+from trpl_ros.robot.kinematics import solve_ik
 from trpl_ros.sim.tasks import rewards
 from trpl_ros.sim.tasks.base import UNIT_QUAT_TOLERANCE, Goal, GoalSchedule, Readings, Task, check_unit_quaternion
 
@@ -111,7 +112,7 @@ class BoxPushing(Task):
             raise ValueError(f"switch_step: expected 0 < switch_step < horizon = {self.horizon}, got {self.switch_step}")
         suffix = "_goal_switch" if goal_switch else ("_dense" if reward == "dense" else "_temporal_sparse")
         self.name = "box_pushing" + suffix
-        self.gains = GAINS_THESIS_50HZ if self.control_dt_ns == 20_000_000 else None
+        self.gains = tuned_gains(self.name, self.control_dt_s)
         self._start_q = None
 
     # -- contexts and goals ---------------------------------------------------------------------

@@ -36,8 +36,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from trpl_ros.control import PDGains
-from trpl_ros.sim.robot import HOME_Q
+from trpl_ros.control.gains import GAINS_REACH, tuned_gains
+from trpl_ros.robot import HOME_Q
 from trpl_ros.sim.tasks import rewards
 from trpl_ros.sim.tasks.base import Goal, GoalSchedule, Readings, Task, check_unit_quaternion
 
@@ -51,12 +51,9 @@ _IDENTITY_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
 
 REWARDS = ("dense", "sparse")
 
-GAINS = PDGains(
-    kp=np.array([120.0, 120.0, 120.0, 120.0, 50.0, 30.0, 10.0]),
-    kd=np.array([2.5, 12.0, 2.5, 8.0, 0.5, 0.5, 0.25]),
-    control_dt_s=0.01,
-)
-"""PD gains of the reach task at its 10 ms control period (see the module docstring)."""
+GAINS = GAINS_REACH
+"""PD gains of the reach task at its 10 ms control period (see the module docstring); defined
+in ``trpl_ros.control.gains``, where the controller node reads them too."""
 
 
 class Reach(Task):
@@ -98,7 +95,7 @@ class Reach(Task):
         if self.goal_low_m.shape != (3,) or self.goal_high_m.shape != (3,) or np.any(self.goal_low_m > self.goal_high_m):
             raise ValueError("goal_low_m, goal_high_m: expected two [3] corners with low <= high")
         self.obs_dim = 20 + (reward == "sparse")
-        self.gains = GAINS if self.control_dt_ns == 10_000_000 else None
+        self.gains = tuned_gains(self.name, self.control_dt_s)
 
     def sample_context(self, rng: np.random.Generator) -> np.ndarray:
         """Goal point [3] m, uniform in the goal box."""

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from trpl_ros.sim.robot import Q_MAX, Q_MIN, QD_MAX
+from trpl_ros.robot import Q_MAX, Q_MIN, QD_MAX
 
 
 def joint_limit_violation(q, qd) -> np.ndarray:

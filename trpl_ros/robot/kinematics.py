@@ -1,66 +1,16 @@
-"""The Franka Emika Panda of trpl_ros: joint names, limits, scenes, and both of its models.
+"""The Panda's Pinocchio model and its kinematics: rod-tip pose, inverse kinematics.
 
-One MJCF file (``assets/panda.xml``) defines the arm and its pushing rod. MuJoCo simulates the
-scenes that include it; Pinocchio builds the control law's model from the very same file, so
-gravity compensation computed by Pinocchio cancels MuJoCo's gravity to rounding error (see
-``test/sim/test_robot_parity.py`` and ``docs/robot.md``).
-
-Conventions: joint vectors are ``[7]`` arrays in the order of ``JOINT_NAMES``; angles in rad,
-velocities in rad/s, torques in N m, positions in m, expressed in the robot base frame (which is
-the MuJoCo world frame).
+Pinocchio reads the arm's MJCF file (``trpl_ros.robot.ROBOT_FILE``), the same file MuJoCo
+simulates (``trpl_ros.robot.models``); this module imports Pinocchio only, so the control law can
+build its model without MuJoCo.
 """
 
 from __future__ import annotations
 
-import pathlib
-
-import mujoco
 import numpy as np
 import pinocchio
 
-JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
-"""The arm's joints, in the order of every joint vector of the project."""
-
-N_JOINTS = len(JOINT_NAMES)
-
-# Franka datasheet limits.
-Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
-"""Lower joint position limits, [7] rad."""
-Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
-"""Upper joint position limits, [7] rad."""
-QD_MAX = np.array([2.175] * 4 + [2.61] * 3)
-"""Joint velocity limits (symmetric), [7] rad/s."""
-QDD_MAX = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
-"""Joint acceleration limits (symmetric), [7] rad/s^2."""
-JERK_MAX = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])
-"""Joint jerk limits (symmetric), [7] rad/s^3."""
-TAU_MAX = np.array([87.0] * 4 + [12.0] * 3)
-"""Joint torque limits (symmetric), [7] N m; also the actuators' ctrlrange."""
-
-HOME_Q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
-"""Ready pose, [7] rad: elbow up, flange and rod pointing straight down."""
-
-WORLD_FRAME = "world"
-"""Name of MuJoCo's world frame (= the robot base frame) on topics: the ``frame_id`` a pose
-sent to the sim (``task/goal``) must carry."""
-
-ROD_TIP_SITE = "rod_tip"
-"""Name of the rod-tip site in MuJoCo and of the matching frame in Pinocchio."""
-
-TIMESTEP_S = 0.002
-"""Physics step of every scene (the MJCF's ``<option timestep>``), s."""
-
-SCENES = ("arm", "reach", "box_pushing")
-"""Scene names accepted by ``scene_path`` and ``load_models``."""
-
-ASSETS_DIR = pathlib.Path(__file__).resolve().parent / "assets"
-ROBOT_FILE = ASSETS_DIR / "panda.xml"
-_SCENE_FILES = {"arm": "panda.xml", "reach": "reach.xml", "box_pushing": "box_pushing.xml"}
-
-# The rod's pointing-down orientation at HOME_Q (rod z axis along -z of the base, x along +x):
-# the 180 deg turn about the base x axis, quaternion (w, x, y, z) = (0, 1, 0, 0).
-ROD_DOWN_ROT = np.diag([1.0, -1.0, -1.0])
-"""Rotation matrix [3, 3] of the rod frame when the rod points straight down."""
+from trpl_ros.robot.panda import HOME_Q, JOINT_NAMES, N_JOINTS, Q_MAX, Q_MIN, ROBOT_FILE, ROD_TIP_SITE
 
 
 def _vector(name: str, value, size: int) -> np.ndarray:
@@ -73,51 +23,25 @@ def _vector(name: str, value, size: int) -> np.ndarray:
     return array
 
 
-def scene_path(scene: str) -> pathlib.Path:
-    """Path of a scene's MJCF file.
-
-    Parameters
-    ----------
-    scene : str
-        One of ``SCENES``: ``"arm"`` (the robot alone), ``"reach"`` (plus a mocap goal site
-        ``goal``), ``"box_pushing"`` (plus table, free box ``box`` on ``box_joint`` and a mocap
-        goal ``goal``).
-    """
-    if scene not in _SCENE_FILES:
-        raise ValueError(f"scene: expected one of {SCENES}, got {scene!r}")
-    return ASSETS_DIR / _SCENE_FILES[scene]
-
-
-def load_models(scene: str = "arm") -> tuple[mujoco.MjModel, pinocchio.Model]:
-    """Build the MuJoCo model of a scene and the Pinocchio model of its robot.
-
-    Both come from ``assets/panda.xml``: the scene file includes it, and Pinocchio reads it
-    directly (Pinocchio's MJCF parser does not follow ``<include>``, and a scene's table, box
-    and goal are not part of the arm's dynamics). The Pinocchio model therefore always has the
-    arm's 7 joints; MuJoCo's joints 0..6 are the same joints in the same order, and the box
-    pushing scene's free joint ``box_joint`` follows them (qpos[7:14], qvel[7:13]).
-
-    Parameters
-    ----------
-    scene : str
-        One of ``SCENES``.
+def load_pinocchio_model() -> pinocchio.Model:
+    """The arm's Pinocchio model, built from ``ROBOT_FILE``.
 
     Returns
     -------
-    mj_model : mujoco.MjModel
     pin_model : pinocchio.Model
         nq = nv = 7, joints ``JOINT_NAMES``; has a frame ``ROD_TIP_SITE``.
+
+    Raises
+    ------
+    RuntimeError
+        When the file's joints are not ``JOINT_NAMES`` in that order (an edited MJCF file).
     """
-    mj_model = mujoco.MjModel.from_xml_path(str(scene_path(scene)))
     pin_model = pinocchio.buildModelFromMJCF(str(ROBOT_FILE))
-    mj_names = tuple(mj_model.joint(i).name for i in range(N_JOINTS))
     pin_names = tuple(pin_model.names[1:])
-    if mj_names != JOINT_NAMES or pin_names != JOINT_NAMES:
-        raise RuntimeError(
-            f"scene {scene!r}: expected joints {JOINT_NAMES} first in both models, got "
-            f"MuJoCo {mj_names} and Pinocchio {pin_names}"
-        )
-    return mj_model, pin_model
+    if pin_names != JOINT_NAMES:
+        raise RuntimeError(f"{ROBOT_FILE}: expected joints {JOINT_NAMES}, got {pin_names}; "
+                           f"restore the joint names and order of panda.xml")
+    return pin_model
 
 
 def rod_tip_position(pin_model: pinocchio.Model, pin_data: pinocchio.Data, q) -> np.ndarray:

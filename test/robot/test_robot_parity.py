@@ -9,8 +9,9 @@ import numpy as np
 import pinocchio
 import pytest
 
-from trpl_ros.sim.robot import (N_JOINTS, Q_MAX, Q_MIN, QD_MAX, ROD_TIP_SITE, SCENES,
-                                load_models, rod_tip_position)
+from trpl_ros.robot import N_JOINTS, Q_MAX, Q_MIN, QD_MAX, ROD_TIP_SITE, SCENES
+from trpl_ros.robot.kinematics import rod_tip_position
+from trpl_ros.robot.models import load_models
 
 N_SAMPLES = 1000
 

@@ -6,10 +6,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from trpl_ros.sim import robot
-from trpl_ros.sim.robot import (HOME_Q, JOINT_NAMES, N_JOINTS, Q_MAX, Q_MIN, ROD_DOWN_ROT,
-                                ROD_TIP_SITE, SCENES, TAU_MAX, TIMESTEP_S, load_models,
-                                rod_tip_pose, rod_tip_position, scene_path, solve_ik)
+from trpl_ros.robot import (HOME_Q, JOINT_NAMES, N_JOINTS, Q_MAX, Q_MIN, ROD_DOWN_ROT, ROD_TIP_SITE,
+                            SCENES, TAU_MAX, TIMESTEP_S, scene_path)
+from trpl_ros.robot.kinematics import rod_tip_pose, rod_tip_position, solve_ik
+from trpl_ros.robot.models import load_models
 
 # Franka's modified-DH table (a_{i-1}, d_i, alpha_{i-1}), flange d = 0.107 m; rod 0.195 m.
 DH = [(0, 0.333, 0), (0, 0, -np.pi / 2), (0, 0.316, np.pi / 2), (0.0825, 0, np.pi / 2),

@@ -21,7 +21,7 @@ from the paper's; it does not enter the dynamics of a fixed-base arm, joint 1 be
 fullinertia order: Ixx Iyy Izz Ixy Ixz Iyz.
 
 Limits: Franka datasheet (position range here; velocity, acceleration, jerk and torque limits
-in trpl_ros/sim/robot.py). Actuators are torque motors whose ctrlrange is the torque limit.
+in trpl_ros/robot/panda.py). Actuators are torque motors whose ctrlrange is the torque limit.
 
 Rod: an aluminium rod (radius 0.01 m) fixed to the flange, its tip site `rod_tip` 0.195 m from
 the flange along the flange z axis (the rod of the thesis' box-pushing setup). The rod frame is
