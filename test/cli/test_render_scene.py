@@ -17,7 +17,7 @@ import pytest
 
 from trpl_ros.cli.demo import _gl_env
 from trpl_ros.cli.render_scene import render_model
-from trpl_ros.sim.robot import load_models
+from trpl_ros.robot.models import load_models
 
 
 @pytest.mark.parametrize("scene", ["reach", "box_pushing"])

@@ -25,7 +25,7 @@ from trpl_ros.nodes import convert
 from trpl_ros.nodes.contract import endpoint
 from trpl_ros.nodes.episode_record import decode_episode
 from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
-from trpl_ros.sim.robot import WORLD_FRAME
+from trpl_ros.robot import WORLD_FRAME
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import make_task
 from trpl_ros.sim.tasks.rewards import yaw_quaternion
@@ -206,9 +206,10 @@ def test_await_goal_holds_step_0_until_a_goal_is_applied_and_times_out_with_one_
         return [k for m in observations
                 for ep, k, _ in [convert.read_tagged_array(m, "task/observation", "", min_size=2)] if ep == episode]
 
-    def ended(episode):
-        return any(ep == episode and (data[3] or data[4])
-                   for m in rewards for ep, _, data in [convert.read_tagged_array(m, "task/reward", "", min_size=6)])
+    def ended(episode):  # the last reward and every observation (they travel on two topics) are in
+        return (any(ep == episode and (data[3] or data[4]) for m in rewards
+                    for ep, _, data in [convert.read_tagged_array(m, "task/reward", "", min_size=6)])
+                and set(steps_seen(episode)) == set(range(horizon)))
 
     first = convert.parse_episode(p.call("sim/reset", Trigger.Request()).message, "sim/reset", "")
     p.spin_for(1.0)  # the controller answers at once; the sim holds that answer
@@ -226,8 +227,7 @@ def test_await_goal_holds_step_0_until_a_goal_is_applied_and_times_out_with_one_
     line = (f"await_goal_s: no task/goal for episode {second} within {wait_s:g} s; episode {second} runs with "
             "its drawn goal")
     assert sim.wait_for_log(line, 10.0), sim.log()
-    assert p.spin_until(lambda: ended(second), 30.0), sim.log()
-    assert sorted(steps_seen(second))[-1] == horizon - 1
+    assert p.spin_until(lambda: ended(second), 30.0), sim.log()  # all steps 0 .. horizon - 1 seen
 
     sim.stop()
     log = sim.log_path.read_text()

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from trpl_ros.sim.robot import scene_path
+from trpl_ros.robot.panda import scene_path
 
 FLOOR_Z_M = -0.76
 """Floor height (m, robot base frame): a 0.75 m table under the box-pushing contact plane."""
@@ -51,7 +51,7 @@ def _no_contact(geom) -> None:
 
 
 def render_model(scene: str) -> mujoco.MjModel:
-    """The MuJoCo model of ``scene`` (``trpl_ros.sim.robot.SCENES``) with render-only dressing.
+    """The MuJoCo model of ``scene`` (``trpl_ros.robot.panda.SCENES``) with render-only dressing.
 
     Returns
     -------
