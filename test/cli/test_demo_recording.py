@@ -77,3 +77,54 @@ def test_bag_round_trip_is_exact_with_episodes_end_to_end(tmp_path):
             np.testing.assert_array_equal(position, trace.q[k])
             np.testing.assert_array_equal(effort, trace.tau[k - 1] if k else np.zeros(7))
     assert [tip_msgs[-1].x, tip_msgs[-1].y, tip_msgs[-1].z] == tips[1][-1].tolist()
+
+
+def test_the_bag_carries_the_robot_for_viewers(tmp_path):
+    """Issue 18 item 3: robot_description (the URDF, transient_local), tf_static once, tf every
+    step; chaining the recorded transforms world -> rod_tip gives the rod tip Pinocchio computes
+    from the MJCF at the recorded joint positions (1e-9); the markers follow goal, box and tip."""
+    import pinocchio
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from trpl_ros.robot.kinematics import load_pinocchio_model, rod_tip_position
+    from trpl_ros.robot.panda import HOME_Q
+    from trpl_ros.robot.urdf import panda_urdf
+
+    rng = np.random.default_rng(3)
+    states, commands, desired, rewards, obs, segments = _tables(5, rng)
+    for k in states:  # joint positions the arm can take
+        states[k] = (HOME_Q + rng.uniform(-0.3, 0.3, 7), states[k][1])
+    trace = assemble_trace("/", 0, DT_NS, states, commands, desired, rewards, obs, segments, -1.0, steps=5)
+    goal = np.tile([0.5, -0.1, 0.0], (5, 1))
+    goal_quat = np.tile([0.0, 0.0, 0.0, 1.0], (5, 1))
+    box = np.tile([0.4, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0], (6, 1))
+    write_bag(tmp_path / "bag", [trace], goals=[goal], goal_quats=[goal_quat], boxes=[box])
+    store = get_typestore(Stores.ROS2_JAZZY)
+    got: dict[str, list] = {}
+    with Reader(tmp_path / "bag") as reader:
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+        for conn, _, raw in reader.messages():
+            got.setdefault(conn.topic, []).append(store.deserialize_cdr(raw, conn.msgtype))
+    assert [m.data for m in got["/robot_description"]] == [panda_urdf()]
+    assert "TRANSIENT_LOCAL" in str(qos["/robot_description"]) and "TRANSIENT_LOCAL" in str(qos["/tf_static"])
+    assert len(got["/tf_static"]) == 1 and len(got["/tf"]) == 5 and len(got["/demo/markers"]) == 5
+    static = got["/tf_static"][0].transforms
+    assert {(t.header.frame_id, t.child_frame_id) for t in static} == {
+        ("world", "panda_link0"), ("panda_link7", "rod"), ("rod", "rod_tip")}
+    pin_model = load_pinocchio_model()
+    pin_data = pin_model.createData()
+    for k, tf in enumerate(got["/tf"]):
+        assert len(tf.transforms) == 7 and tf.transforms[0].header.stamp.nanosec == k * DT_NS
+        edges = {t.child_frame_id: t for t in [*static, *tf.transforms]}
+        pose, frame = pinocchio.SE3.Identity(), "rod_tip"
+        while frame != "world":
+            t = edges[frame]
+            r, v = t.transform.rotation, t.transform.translation
+            step = pinocchio.SE3(pinocchio.Quaternion(r.w, r.x, r.y, r.z).toRotationMatrix(), np.array([v.x, v.y, v.z]))
+            pose, frame = step * pose, t.header.frame_id
+        np.testing.assert_allclose(pose.translation, rod_tip_position(pin_model, pin_data, trace.q[k]), atol=1e-9)
+    markers = {m.ns: m for m in got["/demo/markers"][0].markers}
+    assert set(markers) == {"goal", "box"}
+    assert (markers["goal"].pose.position.x, markers["goal"].pose.orientation.z) == (0.5, 1.0)
+    assert (markers["box"].pose.position.y, markers["box"].color.r) == (0.3, np.float32(0.8))

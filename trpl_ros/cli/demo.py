@@ -660,7 +660,9 @@ def write_artifacts(run_dir: Path, checkpoint: Path, traces: dict, rows: list[di
         art.plot_learning_curve(rows, run_dir / "learning_curve.png", title=f"{method} on {task.name}")
         files["learning curve"] = "learning_curve.png"
         (run_dir / "learning_curve.json").write_text(json.dumps(rows))
-    bag = write_bag(run_dir / "episodes_bag", flat, sim_episodes=[t.index for t in flat], rod_tips=tips, goals=goals)
+    bag = write_bag(run_dir / "episodes_bag", flat, sim_episodes=[t.index for t in flat], rod_tips=tips, goals=goals,
+                    goal_quats=[t.observations[:, art.GOAL_QUAT_SLICE] for t in flat] if boxed else None,
+                    boxes=boxes if boxed else None)
     files["evaluation episodes (rosbag2, MCAP)"] = str(bag.relative_to(run_dir))
     if video:
         # In a child process: the GL backend must be chosen before MuJoCo is imported, and a GL

@@ -234,14 +234,27 @@ def trace_messages(trace: EpisodeTrace, sim_episode: int, rod_tip=None, goal=Non
     return out
 
 
+def _latched_qos():
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    never = QosTime(sec=0, nsec=0)
+    return [Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, never, never,
+                QosLiveliness.AUTOMATIC, never, False)]
+
+
 def write_bag(path: str | Path, traces: list[EpisodeTrace], sim_episodes: list[int] | None = None,
-              rod_tips: list | None = None, goals: list | None = None) -> Path:
+              rod_tips: list | None = None, goals: list | None = None, goal_quats: list | None = None,
+              boxes: list | None = None, scene: bool = True) -> Path:
     """Write ``traces`` as a rosbag2 bag (MCAP storage) in the new folder ``path``.
 
     ``sim_episodes`` [E] are the sim's episode ids (default 0..E-1); ``rod_tips`` / ``goals``
-    [E] of per-trace arrays as in ``trace_messages``. Returns the ``.mcap`` file written.
-    Raises ValueError when ``path`` exists (rosbags never overwrites a bag).
+    [E] of per-trace arrays as in ``trace_messages``; ``goal_quats`` [E] of [T, 4] and ``boxes``
+    [E] of [T (+1), 7] poses for the markers. ``scene`` adds the robot for viewers
+    (``bag_scene``: robot_description, tf_static, tf, demo/markers). Returns the ``.mcap`` file
+    written. Raises ValueError when ``path`` exists (rosbags never overwrites a bag).
     """
+    from trpl_ros.cli.bag_scene import TRANSIENT_LOCAL_TOPICS, scene_messages
+
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.rosbag2.errors import WriterError
     from rosbags.typesys import Stores, get_typestore
@@ -252,8 +265,11 @@ def write_bag(path: str | Path, traces: list[EpisodeTrace], sim_episodes: list[i
     sim_episodes = list(range(n)) if sim_episodes is None else list(sim_episodes)
     rod_tips = rod_tips or [None] * n
     goals = goals or [None] * n
-    if not (len(sim_episodes) == len(rod_tips) == len(goals) == n):
-        raise ValueError(f"sim_episodes, rod_tips, goals: expected {n} entries each (one per trace)")
+    goal_quats = goal_quats or [None] * n
+    boxes = boxes or [None] * n
+    if not (len(sim_episodes) == len(rod_tips) == len(goals) == len(goal_quats) == len(boxes) == n):
+        raise ValueError(f"sim_episodes, rod_tips, goals, goal_quats, boxes: expected {n} entries each (one per trace)")
+    types = store.types
     try:
         writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     except WriterError as err:
@@ -261,12 +277,20 @@ def write_bag(path: str | Path, traces: list[EpisodeTrace], sim_episodes: list[i
     connections: dict[str, object] = {}
     offsets: dict[str, int] = {}
     with writer:
-        for trace, ep, tip, goal in zip(traces, sim_episodes, rod_tips, goals):
+        for trace, ep, tip, goal, gq, box in zip(traces, sim_episodes, rod_tips, goals, goal_quats, boxes):
+            first = trace.source not in offsets
             offset = offsets.get(trace.source, 0)
-            for name, msgtype, t_ns, msg in trace_messages(trace, ep, tip, goal):
+            messages = trace_messages(trace, ep, tip, goal)
+            if scene:
+                messages += scene_messages(types, _header, trace.q, trace.steps, int(trace.control_dt_ns), tip, goal,
+                                           gq, box, first=first)
+                messages.sort(key=lambda m: m[2])  # stable: each topic keeps its order
+            for name, msgtype, t_ns, msg in messages:
                 topic = _topic(trace.source, name)
                 if topic not in connections:
-                    connections[topic] = writer.add_connection(topic, msgtype, typestore=store)
+                    qos = _latched_qos() if name in TRANSIENT_LOCAL_TOPICS else ()
+                    connections[topic] = writer.add_connection(topic, msgtype, typestore=store,
+                                                               offered_qos_profiles=qos)
                 writer.write(connections[topic], offset + t_ns, store.serialize_cdr(msg, msgtype))
             offsets[trace.source] = offset + (trace.steps + 1) * int(trace.control_dt_ns)
     files = sorted(path.glob("*.mcap"))
