@@ -102,7 +102,9 @@ def test_a_goal_published_mid_episode_moves_the_target_as_set_goal_does_in_proce
     p.publish("task/goal", convert.make_goal_pose(GOAL_POS, GOAL_QUAT, WORLD_FRAME, GOAL_STEP * dt_ns))
     assert sim.wait_for_log(f"in force from step {GOAL_STEP}", 10.0), sim.log()
     p.call("sim/pause", SetBool.Request(data=False))
-    assert p.spin_until(lambda: len(records) == 1, 60.0), planner.log() + sim.log()
+    # The record and the observations travel on different topics: wait for both.
+    assert p.spin_until(lambda: len(records) == 1 and len(observed_goals(observations, 0)) == HORIZON, 60.0), \
+        planner.log() + sim.log()
     tensors, meta = decode_episode(bytes(records[0].data))
 
     # What the sim recorded: the first goal until step 19, the published one from step 20 on.

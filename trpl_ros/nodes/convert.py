@@ -269,6 +269,42 @@ def make_goal_pose(position, quaternion, frame_id: str, stamp_ns: int = 0) -> Po
     return msg
 
 
+BOX_HALF_M = (0.05, 0.05, 0.01)
+"""Half sizes of the box base plate and of its goal marker (robot/assets/box_pushing.xml)."""
+
+
+def make_scene_markers(stamp_ns: int, frame_id: str, goal_pos, goal_quat=None, box_pos=None, box_quat=None,
+                       rod_tip=None):
+    """visualization_msgs/MarkerArray of the task scene (msg_schemas/sim_markers.yaml): the goal
+    (a translucent box with ``goal_quat`` (w, x, y, z) for box pushing, else a sphere), the box and
+    the rod tip, positions in m in ``frame_id``."""
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    def marker(ns, kind, pos, quat, scale, rgba):
+        m = Marker()
+        m.header.stamp = ns_to_stamp(stamp_ns)
+        m.header.frame_id = frame_id
+        m.ns, m.id, m.type, m.action = ns, 0, kind, Marker.ADD
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in pos)
+        o = m.pose.orientation
+        o.w, o.x, o.y, o.z = (float(v) for v in quat)
+        m.scale.x, m.scale.y, m.scale.z = (float(v) for v in scale)
+        m.color.r, m.color.g, m.color.b, m.color.a = rgba
+        return m
+
+    box_size = [2 * h for h in BOX_HALF_M]
+    out = MarkerArray()
+    if goal_quat is not None:
+        out.markers.append(marker("goal", Marker.CUBE, goal_pos, goal_quat, box_size, (0.0, 0.8, 0.0, 0.4)))
+    else:
+        out.markers.append(marker("goal", Marker.SPHERE, goal_pos, (1, 0, 0, 0), (0.04,) * 3, (0.0, 0.8, 0.0, 0.6)))
+    if box_pos is not None:
+        out.markers.append(marker("box", Marker.CUBE, box_pos, box_quat, box_size, (0.8, 0.1, 0.1, 1.0)))
+    if rod_tip is not None:
+        out.markers.append(marker("rod_tip", Marker.SPHERE, rod_tip, (1, 0, 0, 0), (0.02,) * 3, (1.0, 0.2, 0.2, 1.0)))
+    return out
+
+
 def read_goal_pose(msg: PoseStamped, topic: str, frame_id: str, action: str) -> GoalPose:
     """Validate a goal pose: ``header.frame_id`` must be ``frame_id``, every value finite."""
     if msg.header.frame_id != frame_id:

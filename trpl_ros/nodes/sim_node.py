@@ -31,6 +31,10 @@ its first command held, until a goal is applied to it (or ``await_goal_s`` passe
 the sim before the episode moves; the first state is published again every ``resend_after_s``
 meanwhile, for a goal publisher that joined late.
 
+Viewers: ``robot_description`` (the URDF of ``trpl_ros.robot.urdf``, latched) once at startup,
+``sim/markers`` (goal, box, rod tip) at every episode start and then at most every
+``markers_period_s``.
+
 Either mode: a diverging simulation (NaN/inf or a MuJoCo warning) is reported, the episode ends
 with ``diverged = 1`` on task/reward, and the physics is reset to the episode's start.
 Services: sim/reset (context from the parameter ``reset_context``), sim/pause, sim/step.
@@ -45,6 +49,7 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
 
 from trpl_ros.control import PDGravityController
 from trpl_ros.control.gains import select_gains
@@ -52,6 +57,7 @@ from trpl_ros.nodes import common, convert
 from trpl_ros.nodes.contract import joint_names
 from trpl_ros.robot import WORLD_FRAME
 from trpl_ros.robot.kinematics import load_pinocchio_model
+from trpl_ros.robot.urdf import panda_urdf
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import make_task
 
@@ -74,6 +80,7 @@ DEFAULTS = {
     "watchdog_s": 0.02,         # realtime: command older than this (sim time) -> safe hold
     "hold_kd": [],              # safe-hold damping [7], N m s/rad; empty = the task's PD damping
                                 # (a damping gain is only stable below ~2 inertia / control_dt)
+    "markers_period_s": 0.1,    # sim/markers at each episode start, then at most this often (wall s; 0 = off)
     "executor": "single",
 }
 
@@ -128,6 +135,11 @@ class SimNode(Node):
         self.pub_state = common.publisher(self, "joint_states")
         self.pub_obs = common.publisher(self, "task/observation")
         self.pub_rew = common.publisher(self, "task/reward")
+        self.pub_markers = common.publisher(self, "sim/markers")
+        self.markers_at = -np.inf
+        # The URDF for viewers, latched (transient_local) like robot_state_publisher's.
+        self.pub_description = common.publisher(self, "robot_description")
+        self.pub_description.publish(String(data=panda_urdf()))
         common.subscription(self, "joint_commands", self.on_command)
         common.subscription(self, "effort_controller/commands", self.on_effort_array)
         common.subscription(self, "task/goal", self.on_goal)
@@ -408,6 +420,19 @@ class SimNode(Node):
         ctx = np.asarray(self.sim.context_observation(), dtype=float).ravel()
         self.pub_obs.publish(convert.make_tagged_array(label, np.concatenate([[k, obs.size], obs, ctx])))
         self.pub_clock.publish(Clock(clock=convert.ns_to_stamp(t_ns)))
+        self._publish_markers(t_ns, k == 0)
+
+    def _publish_markers(self, t_ns: int, episode_start: bool) -> None:
+        period = float(self.p["markers_period_s"])
+        now = time.monotonic()
+        if period <= 0 or (not episode_start and now - self.markers_at < period):
+            return
+        self.markers_at = now
+        r = self.sim.readings()
+        goal = self.sim.goal_schedule.at(self.sim.step_index)
+        boxed = r.box_pos is not None
+        self.pub_markers.publish(convert.make_scene_markers(
+            t_ns, WORLD_FRAME, goal.pos, goal.quat if boxed else None, r.box_pos, r.box_quat, r.rod_tip_pos))
 
     def _resend(self) -> None:
         if self.awaiting_goal:
