@@ -111,3 +111,14 @@ def test_throttled_logs_of_two_severities_share_one_rclpy_logger():
     logger = get_logger("throttled_log_test")
     info, warn, error = (convert.ThrottledLog(fn) for fn in (logger.info, logger.warning, logger.error))
     assert info("applied") and warn("refused") and error("diverged") and info("applied again")
+
+
+@pytest.mark.parametrize("tag", ["episode:²", "episode:١", "episode:-1", "episode:", "episode:1e3", "episode: 1"])
+def test_episode_and_step_labels_take_ascii_digits_only(tag):
+    """'²'.isdigit() is True but int('²') raises: such a label once escaped as a plain ValueError
+    (not Rejected) from every subscriber's callback and stopped the node (found by the fuzz test)."""
+    with pytest.raises(convert.Rejected, match="expected header.frame_id"):
+        convert.parse_episode(tag, "t", "x")
+    with pytest.raises(convert.Rejected):
+        convert.parse_step_label(f"episode:1/step:{tag[8:]}", "t", "x")
+    assert convert.parse_step_label("episode:12/step:3", "t", "x") == (12, 3)

@@ -54,10 +54,15 @@ def episode_tag(episode: int) -> str:
     return f"episode:{int(episode)}"
 
 
+def _is_number(text: str) -> bool:
+    """ASCII decimal digits only: ``str.isdigit`` also accepts e.g. '²', which ``int`` refuses."""
+    return text.isascii() and text.isdigit()
+
+
 def parse_episode(tag: str, topic: str, action: str) -> int:
     """``episode:<n>`` (optionally followed by ``/...``) -> n; Rejected otherwise."""
     head = tag.split("/", 1)[0]
-    if head.startswith("episode:") and head[8:].isdigit():
+    if head.startswith("episode:") and _is_number(head[8:]):
         return int(head[8:])
     raise Rejected(f"{topic}: expected header.frame_id 'episode:<n>', got {tag!r}; {action}")
 
@@ -226,7 +231,7 @@ def make_tagged_array(label: str, data) -> Float64MultiArray:
 def parse_step_label(label: str, topic: str, action: str) -> tuple[int, int]:
     """``episode:<n>/step:<k>`` -> (n, k)."""
     parts = label.split("/")
-    if len(parts) == 2 and parts[1].startswith("step:") and parts[1][5:].isdigit():
+    if len(parts) == 2 and parts[1].startswith("step:") and _is_number(parts[1][5:]):
         return parse_episode(parts[0], topic, action), int(parts[1][5:])
     raise Rejected(f"{topic}: expected layout label 'episode:<n>/step:<k>', got {label!r}; {action}")
 
