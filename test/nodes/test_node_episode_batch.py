@@ -98,8 +98,49 @@ def test_records_reassembled_give_the_in_process_batch_exactly(repo_root, tmp_pa
 
 def test_layout_check_names_the_mismatch():
     t = {"segment_returns": torch.zeros(2), "segment_steps": torch.tensor([0, 5]), "obs": torch.zeros(2, 4),
-         "actions": torch.zeros(2, 3), "mean": torch.zeros(2, 3), "cov": torch.zeros(2, 3), "log_probs": torch.zeros(2)}
+         "actions": torch.zeros(2, 3), "mean": torch.zeros(2, 3), "cov": torch.ones(2, 3), "log_probs": torch.zeros(2)}
     assert check_layout(t, 4, 3, [0, 5, 10]) == ""
     assert "grid" in check_layout(t, 4, 3, [0, 10])
     assert "expected [S, 5]" in check_layout(t, 5, 3, [0, 5])
     assert "at most 1" in check_layout(t, 4, 3, [0])
+    assert "expected torch.float32" in check_layout({**t, "obs": torch.zeros(2, 4, dtype=torch.float64)}, 4, 3, [0, 5])
+    assert "expected torch.float32" in check_layout({**t, "obs": torch.zeros(2, 4, dtype=torch.int64)}, 4, 3, [0, 5])
+    assert "positive definite" in check_layout({**t, "cov": -torch.ones(2, 3)}, 4, 3, [0, 5])
+    assert "positive definite" in check_layout({**t, "cov": torch.zeros(2, 3, 3)}, 4, 3, [0, 5])
+
+
+def _record(meta, scalar=False):
+    import json
+
+    from safetensors.torch import save
+
+    keys = ("obs", "actions", "mean", "cov", "log_probs", "segment_returns", "segment_steps")
+    return save({k: torch.tensor(1.0) if scalar else torch.ones(1, 3) for k in keys},
+                metadata={"trpl_episode": json.dumps(meta)})
+
+
+GOOD_META = {"source": "/env0", "sequence": 0, "policy_version": 0, "episode_return": 1.5, "steps": 20,
+             "success": False}
+
+
+@pytest.mark.parametrize("bad", [
+    5, [1, 2], "source sequence policy_version episode_return steps success",
+    {**GOOD_META, "steps": "x"}, {**GOOD_META, "episode_return": "1.0"}, {**GOOD_META, "sequence": 1e400},
+    {**GOOD_META, "sequence": -1}, {**GOOD_META, "sequence": True}, {**GOOD_META, "policy_version": 0.5},
+    {**GOOD_META, "source": 7}, {**GOOD_META, "success": "yes"}, {**GOOD_META, "final_position_error_m": "0"},
+    {**GOOD_META, "episode_return": float("nan")}])
+def test_records_with_malformed_metadata_are_refused_as_record_errors(bad):
+    """Each of these once escaped the learner's callback (TypeError, OverflowError, ...) or was
+    accepted and crashed the update (found by the fuzz test); now one RecordError line each."""
+    from trpl_ros.nodes.episode_record import RecordError
+
+    assert decode_episode(_record(GOOD_META))[1] == GOOD_META
+    with pytest.raises(RecordError):
+        decode_episode(_record(bad))
+
+
+def test_a_record_of_scalars_is_refused():
+    from trpl_ros.nodes.episode_record import RecordError
+
+    with pytest.raises(RecordError, match="scalars"):
+        decode_episode(_record(GOOD_META, scalar=True))

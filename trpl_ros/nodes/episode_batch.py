@@ -106,7 +106,8 @@ class EpisodeLedger:
         return {s: n - 1 for s, n in sorted(self.next_sequence.items())}
 
 
-def check_layout(tensors: dict, obs_dim: int, act_dim: int, starts: list[int]) -> str:
+def check_layout(tensors: dict, obs_dim: int, act_dim: int, starts: list[int],
+                 dtype: torch.dtype = torch.float32) -> str:
     """'' if an episode fits the learner's policy and segment grid, else a one-line reason.
 
     ``starts`` are the control steps of the segment slots (0, k, 2k, ...; [0] for MP3-BB).
@@ -122,6 +123,13 @@ def check_layout(tensors: dict, obs_dim: int, act_dim: int, starts: list[int]) -
     cov_ok = tuple(tensors["cov"].shape[1:]) in ((act_dim,), (act_dim, act_dim))
     if not cov_ok or tuple(tensors["mean"].shape[1:]) != (act_dim,) or tensors["log_probs"].ndim != 1:
         return "mean / cov / log_probs do not match the policy's action size"
+    dtypes = {key: tensors[key].dtype for key in ("obs", "actions", "mean", "cov", "log_probs")}
+    if any(d != dtype for d in dtypes.values()):
+        return f"tensor dtypes {({k: str(d) for k, d in dtypes.items()})}, expected {dtype} (the policy's)"
+    cov = tensors["cov"]
+    diag = cov if cov.ndim == 2 else torch.diagonal(cov, dim1=-2, dim2=-1)
+    if not bool((diag > 0).all()):
+        return "cov has entries <= 0 on its diagonal (a covariance is positive definite)"
     return ""
 
 

@@ -142,6 +142,7 @@ class LearnerNode(Node):
         self.saved_iteration = t.iteration
         self.last_update_at = time.monotonic()
         self.starts = [t.sampler().step_of_call(s) for s in range(t.segments)]
+        self.dtype = next(t.policy.parameters()).dtype  # what records' float tensors must be
 
         t.out_dir.mkdir(parents=True, exist_ok=True)
         (t.out_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(t.cfg), sort_keys=False))
@@ -265,7 +266,7 @@ class LearnerNode(Node):
             return
         if self.finished:
             return  # training is over; on_done: stay only serves the last policy
-        problem = check_layout(tensors, t.policy.obs_dim, t.policy.act_dim, self.starts)
+        problem = check_layout(tensors, t.policy.obs_dim, t.policy.act_dim, self.starts, self.dtype)
         verdict, why = self.ledger.admit(meta, t.iteration, problem, off_policy=self.off_policy)
         if isinstance(meta.get("source"), str):
             self.heard_at[meta["source"]] = time.monotonic()
