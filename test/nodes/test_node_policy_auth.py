@@ -159,3 +159,30 @@ def test_demo_children_keep_the_key_out_of_this_process(tmp_path, monkeypatch):
     children = Children(tmp_path / "logs")
     assert policy_auth.ENV not in os.environ
     assert policy_auth.load_key(str(children.key_path))  # a usable key for the children
+
+
+@pytest.mark.parametrize("edit", [
+    {"iteration": "7"}, {"iteration": [7]}, {"iteration": 2.5},
+    {"skill": "task"}, {"skill_task": "no_such_task"}, {"skill_task_overrides": {"no_such_key": 1}},
+    {"skill_horizon": "20"}, {"skill_replan_every": 0}])
+def test_a_loadable_but_unusable_policy_is_refused_before_install(tmp_path, repo_root, edit):
+    """Payloads that pass load_skill (sealed, right format) but name an unknown task, carry a
+    non-integer iteration or cannot plan: prepare_policy raises one of POLICY_ERRORS, which
+    on_policy counts as invalid. Before, payload_version and the task lookup ran outside the
+    planner's try and such a payload (with a valid signature) stopped the node."""
+    from trpl_ros.nodes.contract import joint_names
+    from trpl_ros.nodes.planner_node import POLICY_ERRORS, prepare_policy
+
+    ckpt = tmp_path / "policy.safetensors"
+    make_checkpoint(ckpt, repo_root, "box_pushing_dense", 40, samples_per_iteration=2)
+    meta = json.loads(json.dumps(read_meta(ckpt)))
+    _, _, version = prepare_policy(_payload(ckpt, 3), joint_names())
+    assert version == 3
+    for key, value in edit.items():
+        if key.startswith("skill_"):
+            meta["skill"][key[len("skill_"):]] = value
+        else:
+            meta[key] = value
+    skill = load_skill(str(ckpt))
+    with pytest.raises(POLICY_ERRORS):
+        prepare_policy(skill_bytes(skill.policy, meta), joint_names())

@@ -79,7 +79,7 @@ class PlannerNode(Node):
         self.generator = torch.Generator().manual_seed(int(self.p["seed"]))
         self.skill = None
         self.version = -1
-        self.pending_payload: bytes | None = None
+        self.pending_policy: tuple | None = None  # (skill, task, version) checked, waiting for the episode's end
         self.policy_key = policy_auth.load_key(self.p["policy_key_file"])
         self.policy_counts = {"accepted": 0, policy_auth.UNSIGNED: 0, policy_auth.BAD_SIGNATURE: 0, "invalid": 0}
         self.index = 0                # episodes started by this planner
@@ -106,7 +106,9 @@ class PlannerNode(Node):
         if self.p["policy_checkpoint"]:
             try:
                 path = self.p["policy_checkpoint"]
-                self._install(load_skill(path), "checkpoint", int(read_meta(path).get("iteration", 0)))
+                skill = load_skill(path)
+                _warm_up(skill, _skill_task(skill), self.names)
+                self._install(skill, _skill_task(skill), "checkpoint", int(read_meta(path).get("iteration", 0)))
             except CheckpointError as err:
                 raise ValueError(f"policy_checkpoint: {err}") from None
         self.create_timer(0.2, self._maybe_start)
@@ -121,24 +123,12 @@ class PlannerNode(Node):
 
     # ---- policy --------------------------------------------------------------------------
 
-    def _install(self, skill, where: str, version: int) -> None:
-        self.skill = skill
-        m = skill.meta
-        self.task = make_task(m["task"], **m["task_overrides"])
+    def _install(self, skill, task, where: str, version: int) -> None:
+        self.skill, self.task = skill, task
         self.version = int(version)
-        self._warm_up()
+        m = skill.meta
         self.get_logger().info(f"policy version {self.version} loaded from {where} (task {m['task']}, "
                                f"replan_every {m['replan_every']})")
-
-    def _warm_up(self) -> None:
-        """One replanning pass on dummy inputs with the mean weights (no random numbers drawn, so
-        episodes are unchanged): first-call costs of torch and the primitive stay out of episodes."""
-        m = self.skill.meta
-        obs = np.zeros((1, self.skill.policy.obs_dim - int(m["append_phase"])))
-        weights = self.skill.act(obs, 0)
-        seg = plan_segment(self.skill.mp, weights, 0, np.zeros((1, 7)), np.zeros((1, 7)), self.task,
-                           segment_length(0, m["replan_every"], m["horizon"]))
-        convert.make_trajectory(seg.times_ns, seg.positions[0], seg.velocities[0], 0, self.names)
 
     def on_policy(self, msg: UInt8MultiArray) -> None:
         if self.p["policy_checkpoint"]:
@@ -151,16 +141,19 @@ class PlannerNode(Node):
                       f"{self.version} ({self.policy_counts[refused]} {refused} so far)")
             return
         try:
-            skill = load_skill(data)
-        except (CheckpointError, ValueError, KeyError, TypeError) as err:
+            # Everything an install does, here: a payload that passes load_skill can still name
+            # an unknown task, carry a non-integer iteration or fail its first replanning pass.
+            skill, task, version = prepare_policy(data, self.names)
+        except POLICY_ERRORS as err:
             self.policy_counts["invalid"] += 1
-            self.warn(f"learner/policy: {err}; policy ignored, keeping version {self.version}")
+            self.warn(f"learner/policy: {type(err).__name__}: {str(err)[:200]}; policy ignored, keeping "
+                      f"version {self.version}")
             return
         self.policy_counts["accepted"] += 1
         if self.busy:
-            self.pending_payload = data  # hot reload between episodes, never mid-episode
+            self.pending_policy = (skill, task, version)  # hot reload between episodes, never mid-episode
             return
-        self._install(skill, "learner/policy", payload_version(data))
+        self._install(skill, task, "learner/policy", version)
 
     # ---- episodes ------------------------------------------------------------------------
 
@@ -204,9 +197,9 @@ class PlannerNode(Node):
             self.info("no_controller", f"planner/joint_trajectory: fewer than {self.p['min_trajectory_subscribers']} "
                       "subscribers (controller, recorders) yet; episode waits")
             return
-        if self.pending_payload is not None:
-            data, self.pending_payload = self.pending_payload, None
-            self._install(load_skill(data), "learner/policy", payload_version(data))
+        if self.pending_policy is not None:
+            (skill, task, version), self.pending_policy = self.pending_policy, None
+            self._install(skill, task, "learner/policy", version)
         self.busy = True
         m = self.skill.meta
         self.ep = {
@@ -333,10 +326,45 @@ class PlannerNode(Node):
         self.episode = self.last_traj = None
 
 
+POLICY_ERRORS = (CheckpointError, ValueError, KeyError, TypeError, AttributeError, IndexError, RuntimeError)
+"""What a well-signed but malformed policy payload raises on its way to an install."""
+
+
 def payload_version(data: bytes) -> int:
-    """The policy version (trainer iteration) in a payload that ``load_skill`` already accepted."""
+    """The policy version (trainer iteration) in a payload that ``load_skill`` already accepted;
+    ValueError when it is not an integer."""
     n = int.from_bytes(data[:8], "little")
-    return int(json.loads(json.loads(data[8:8 + n])["__metadata__"]["trpl_ros"]).get("iteration", 0))
+    version = json.loads(json.loads(data[8:8 + n])["__metadata__"]["trpl_ros"]).get("iteration", 0)
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise ValueError(f"policy metadata: iteration {version!r} is not an integer")
+    return version
+
+
+def prepare_policy(data: bytes, names) -> tuple:
+    """(skill, task, version) of a verified ``learner/policy`` payload, after one dry replanning
+    pass; raises one of ``POLICY_ERRORS`` when anything about it is unusable."""
+    skill = load_skill(data)
+    version = payload_version(data)
+    task = _skill_task(skill)
+    _warm_up(skill, task, names)
+    return skill, task, version
+
+
+def _skill_task(skill):
+    m = skill.meta
+    return make_task(m["task"], **m["task_overrides"])
+
+
+def _warm_up(skill, task, names) -> None:
+    """One replanning pass on dummy inputs with the mean weights (no random numbers drawn, so
+    episodes are unchanged): first-call costs of torch and the primitive stay out of episodes,
+    and a policy that cannot plan is found before it is installed."""
+    m = skill.meta
+    obs = np.zeros((1, skill.policy.obs_dim - int(m["append_phase"])))
+    weights = skill.act(obs, 0)
+    seg = plan_segment(skill.mp, weights, 0, np.zeros((1, 7)), np.zeros((1, 7)), task,
+                       segment_length(0, m["replan_every"], m["horizon"]))
+    convert.make_trajectory(seg.times_ns, seg.positions[0], seg.velocities[0], 0, names)
 
 
 def main(args=None) -> int:
