@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import sys
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from std_srvs.srv import Trigger
 
 from trpl_ros.nodes.contract import endpoint
 
@@ -40,6 +42,31 @@ def service(node: Node, name: str, callback):
 def client(node: Node, name: str):
     ep = endpoint(name)
     return node.create_client(ep.msg_class(), ep.name)
+
+
+class Refusals(dict):
+    """Messages refused per endpoint ({topic or service name: count}), in every node's stats."""
+
+    def add(self, name: str) -> None:
+        self[name] = self.get(name, 0) + 1
+
+
+def stats_service(node: Node, snapshot) -> None:
+    """``~/stats`` (std_srvs/Trigger, private to the node): ``response.message`` is
+    ``json.dumps(snapshot())``, the node's counters (refusals per endpoint) and the state that a
+    refused message must leave as it was. Read-only; the fuzz test and the soak bench poll it."""
+
+    def _answer(request, response):
+        # A diagnostics read must never stop the node it reads: an error is the answer.
+        try:
+            response.message = json.dumps(snapshot())
+            response.success = True
+        except Exception as err:  # noqa: BLE001
+            response.success = False
+            response.message = f"~/stats failed: {type(err).__name__}: {err}"
+        return response
+
+    node.create_service(Trigger, "~/stats", _answer)
 
 
 def params(node: Node, defaults: dict) -> dict:

@@ -73,15 +73,26 @@ class ControllerNode(Node):
         self.future: list[convert.Segment] = []         # segments of an episode not yet seen
         self.state_order = convert.StampOrder()
         self.answered = 0
+        self.refused = common.Refusals()
 
         self.pub_cmd = common.publisher(self, "joint_commands")
         self.pub_des = common.publisher(self, "controller/desired_state")
         self.pub_err = common.publisher(self, "controller/tracking_error")
         common.subscription(self, "joint_states", self.on_state)
         common.subscription(self, "planner/joint_trajectory", self.on_trajectory)
+        common.stats_service(self, self.snapshot)
 
     def close(self) -> None:
-        pass
+        print(f"controller_node stats: {json.dumps({'answered': self.answered, 'refused': self.refused})}",
+              flush=True)
+
+    def snapshot(self) -> dict:
+        seg = self.segment
+        return {"answered": self.answered, "refused": self.refused, "state": {
+            "episode": self.episode, "last_state": self.state_order.last,
+            "pending": None if self.pending is None else self.pending.stamp_ns,
+            "segment": None if seg is None else [seg.episode, seg.start_ns, seg.end_ns],
+            "future": len(self.future)}}
 
     # ---- inputs --------------------------------------------------------------------------
 
@@ -93,6 +104,7 @@ class ControllerNode(Node):
             self.state_order.check(s.episode, s.stamp_ns, "joint_states", "state not answered",
                                    allow_equal=True)
         except convert.Rejected as err:
+            self.refused.add("joint_states")
             self.warn(str(err))
             return
         if s.episode != self.episode:
@@ -106,9 +118,11 @@ class ControllerNode(Node):
         try:
             seg = convert.read_trajectory(msg, "planner/joint_trajectory", self.names)
         except convert.Rejected as err:
+            self.refused.add("planner/joint_trajectory")
             self.warn(str(err))
             return
         if seg.episode < self.episode:
+            self.refused.add("planner/joint_trajectory")
             self.warn("trajectory_stale", f"planner/joint_trajectory: segment of episode {seg.episode} "
                       f"arrived during episode {self.episode}; trajectory ignored")
             return

@@ -58,9 +58,15 @@ class GoalSwitchNode(Node):
         self.episode = -1            # the sim episode whose goal is handled
         self.sent: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # {sim episode: goal published}, latest only
         self.stats = {"goals_published": 0, "on_time": 0, "late": 0, "no_seed": 0}
+        self.refused = common.Refusals()
+        common.stats_service(self, self.snapshot)
 
     def close(self) -> None:
-        print(f"goal_switch_node stats: {json.dumps(self.stats)}", flush=True)
+        print(f"goal_switch_node stats: {json.dumps({**self.stats, 'refused': self.refused})}", flush=True)
+
+    def snapshot(self) -> dict:
+        return {**self.stats, "refused": self.refused, "state": {
+            "episode": self.episode, "sent": sorted(self.sent)}}
 
     # ---- episodes ------------------------------------------------------------------------
 
@@ -72,6 +78,7 @@ class GoalSwitchNode(Node):
                 raise convert.Rejected(f"task/observation: expected a box-pushing observation (>= {_GOAL_Q.stop} "
                                        f"values), got {obs.size}; observation ignored")
         except convert.Rejected as err:
+            self.refused.add("task/observation")
             self.warn(str(err))
             return
         if episode > self.episode:

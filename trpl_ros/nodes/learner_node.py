@@ -135,6 +135,7 @@ class LearnerNode(Node):
         self.warn = convert.ThrottledLog(self.get_logger().warning)
         self.info = convert.ThrottledLog(self.get_logger().info)
         self.ledger = EpisodeLedger()
+        self.refused = common.Refusals()
         self.pending: list[Episode] = []
         self.heard_at: dict[str, float] = {}  # source -> wall time of its last record (a dead stack goes silent)
         self.in_iteration = False
@@ -162,6 +163,13 @@ class LearnerNode(Node):
             self.create_timer(0.01, self._local_iteration)
         if t.iteration >= t.cfg.trainer.iterations:
             self.create_timer(0.01, self._finish)
+        common.stats_service(self, self.snapshot)
+
+    def snapshot(self) -> dict:
+        return {"counts": self.ledger.counts, "refused": self.refused, "state": {
+            "iteration": self.trainer.iteration, "env_steps": self.trainer.env_steps, "pending": len(self.pending),
+            "next_sequence": self.ledger.next_sequence, "accepted_by_source": self.ledger.accepted_by_source,
+            "finished": self.finished}}
 
     def close(self) -> None:
         t = self.trainer
@@ -176,6 +184,7 @@ class LearnerNode(Node):
                 cb.on_train_end(t)
         t.close()
         print(f"learner_node counts: {json.dumps(self.ledger.counts)}", flush=True)
+        print(f"learner_node stats: {json.dumps({'refused': self.refused})}", flush=True)
 
     # ---- publishing ----------------------------------------------------------------------
 
@@ -262,6 +271,7 @@ class LearnerNode(Node):
             tensors, meta = decode_episode(bytes(msg.data))
         except RecordError as err:
             self.ledger.counts["rejected"] += 1
+            self.refused.add("learner/episodes")
             self.warn(f"learner/episodes: {err}; record ignored")
             return
         if self.finished:
@@ -276,6 +286,7 @@ class LearnerNode(Node):
             self.info(verdict, f"learner/episodes: {why}; record dropped "
                                f"({'not a behaviour sample' if verdict == 'evaluation' else 'on-policy'})")
         if verdict != "accepted":
+            self.refused.add("learner/episodes")
             return
         self.pending.append(Episode(str(meta["source"]), int(meta["sequence"]), tensors, meta))
         if len(self.pending) >= t.episodes_per_iteration:

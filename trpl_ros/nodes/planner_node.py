@@ -82,6 +82,7 @@ class PlannerNode(Node):
         self.pending_policy: tuple | None = None  # (skill, task, version) checked, waiting for the episode's end
         self.policy_key = policy_auth.load_key(self.p["policy_key_file"])
         self.policy_counts = {"accepted": 0, policy_auth.UNSIGNED: 0, policy_auth.BAD_SIGNATURE: 0, "invalid": 0}
+        self.refused = common.Refusals()
         self.index = 0                # episodes started by this planner
         self.sequence = 0             # records published
         self.episode = None           # the sim's episode id of the running episode
@@ -112,8 +113,15 @@ class PlannerNode(Node):
             except CheckpointError as err:
                 raise ValueError(f"policy_checkpoint: {err}") from None
         self.create_timer(0.2, self._maybe_start)
+        common.stats_service(self, self.snapshot)
+
+    def snapshot(self) -> dict:
+        return {"policy_counts": self.policy_counts, "refused": self.refused, "state": {
+            "version": self.version, "busy": self.busy, "index": self.index, "sequence": self.sequence,
+            "episode": self.episode, "pending_policy": self.pending_policy is not None}}
 
     def close(self) -> None:
+        print(f"planner_node stats: {json.dumps(self.snapshot())}", flush=True)
         if not self.p["policy_checkpoint"]:
             print(f"planner_node policy counts: {json.dumps(self.policy_counts)}", flush=True)
         if self.latency_s:
@@ -136,6 +144,7 @@ class PlannerNode(Node):
         data, refused = policy_auth.verify(bytes(msg.data), self.policy_key)
         if refused is not None:
             self.policy_counts[refused] += 1
+            self.refused.add("learner/policy")
             why = "no signature" if refused == policy_auth.UNSIGNED else "signature does not match the stack's key"
             self.warn(f"policy_refused:{refused}", f"learner/policy: {why}; policy refused, keeping version "
                       f"{self.version} ({self.policy_counts[refused]} {refused} so far)")
@@ -146,6 +155,7 @@ class PlannerNode(Node):
             skill, task, version = prepare_policy(data, self.names)
         except POLICY_ERRORS as err:
             self.policy_counts["invalid"] += 1
+            self.refused.add("learner/policy")
             self.warn(f"learner/policy: {type(err).__name__}: {str(err)[:200]}; policy ignored, keeping "
                       f"version {self.version}")
             return
@@ -238,6 +248,7 @@ class PlannerNode(Node):
                 raise convert.Rejected(f"task/observation: layout [k, obs_dim, obs..., context...] broken "
                                        f"(size {data.size}); observation ignored")
         except convert.Rejected as err:
+            self.refused.add("task/observation")
             self.warn(str(err))
             return
         if not self.busy or (self.episode is not None and episode != self.episode):
@@ -249,6 +260,7 @@ class PlannerNode(Node):
         try:
             s = convert.read_joint_state(msg, "joint_states", self.names, action="state ignored")
         except convert.Rejected as err:
+            self.refused.add("joint_states")
             self.warn(str(err))
             return
         if not self.busy or (self.episode is not None and s.episode != self.episode):
@@ -287,6 +299,7 @@ class PlannerNode(Node):
         try:
             episode, k, data = convert.read_tagged_array(msg, "task/reward", "reward ignored", min_size=6)
         except convert.Rejected as err:
+            self.refused.add("task/reward")
             self.warn(str(err))
             return
         if not self.busy or episode != self.episode or self.ep["done"]:

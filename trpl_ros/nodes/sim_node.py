@@ -115,6 +115,7 @@ class SimNode(Node):
         self.episode_context = None
         self.episode_return = 0.0
         self.cmd_order = convert.StampOrder()
+        self.refused = common.Refusals()
         self.stats = {"steps": 0, "resent": 0, "safe_hold_steps": 0, "diverged": 0,
                       "goals_applied": 0, "goals_refused": 0,
                       "stalled": 0, "goal_waits": 0, "goal_waits_timed_out": 0}
@@ -135,6 +136,7 @@ class SimNode(Node):
         common.service(self, "sim/pause", self.on_pause)
         common.service(self, "sim/step", self.on_step)
         self.add_on_set_parameters_callback(self._check_params)
+        common.stats_service(self, self.snapshot)
 
         if self.lockstep:
             period = max(0.05, self.p["resend_after_s"] / 2)
@@ -153,7 +155,17 @@ class SimNode(Node):
             self.stats.update(command_age_ms_p50=float(np.percentile(age_ms, 50)),
                               command_age_ms_p99=float(np.percentile(age_ms, 99)),
                               missed_cycles=self.rt_missed, late_ticks=self.rt_late, ticks=len(self.rt_age_s))
-        print(f"sim_node stats: {json.dumps(self.stats)}", flush=True)  # rosout is gone by now
+        print(f"sim_node stats: {json.dumps({**self.stats, 'refused': self.refused})}", flush=True)  # rosout is gone by now
+
+    def snapshot(self) -> dict:
+        """Counters and the episode's state (what ``~/stats`` answers)."""
+        q, qd = self.sim.state()
+        return {**self.stats, "refused": self.refused, "state": {
+            "episode": self.episode, "step": self.sim.step_index, "active": self.active, "paused": self.paused,
+            "held": self.held is not None, "awaiting_goal": self.awaiting_goal, "return": self.episode_return,
+            "q": q.tolist(), "qd": qd.tolist(),
+            # (before the first sim/reset the sim has no goal schedule, so no observation)
+            "observation": np.asarray(self.sim.observation()).tolist() if self.episode >= 0 else None}}
 
     # ---- episodes ------------------------------------------------------------------------
 
@@ -200,6 +212,7 @@ class SimNode(Node):
         except ValueError as err:
             response.success = False
             response.message = f"sim/reset: rejected reset_context {ctx}: {err}; episode not reset"
+            self.refused.add("sim/reset")
             self.warn("sim/reset", response.message)
             return response
         if was[3]:
@@ -220,11 +233,13 @@ class SimNode(Node):
         if not self.paused or not self.active:
             response.success = False
             response.message = "sim/step: only while paused during an episode; nothing done"
+            self.refused.add("sim/step")
             return response
         if self.lockstep:
             if self.held is None:
                 response.success = False
                 response.message = "sim/step: no command for the current state yet; nothing done"
+                self.refused.add("sim/step")
                 return response
             tau, self.held = self.held, None
         else:
@@ -242,11 +257,13 @@ class SimNode(Node):
         try:
             c = convert.read_joint_state(msg, "joint_commands", self.names, fields=("effort",), action=action)
         except convert.Rejected as err:
+            self.refused.add("joint_commands")
             self.warn(str(err))
             return
         t_k = self.sim.step_index * self.dt_ns
         if c.episode != self.episode or not self.active:
             # Answers to an earlier episode arrive after a reset: expected, not worth a line each.
+            self.refused.add("joint_commands")
             self.warn("joint_commands_episode", f"joint_commands: answer for episode {c.episode} while "
                       f"episode {self.episode} is {'running' if self.active else 'over'}; {action}")
             return
@@ -254,6 +271,7 @@ class SimNode(Node):
             if c.stamp_ns == t_k - self.dt_ns and self.sim.step_index > 0:
                 return  # a duplicate answer to a resent state that was already stepped
             if c.stamp_ns != t_k:
+                self.refused.add("joint_commands")
                 self.warn("joint_commands_stamp", f"joint_commands: stamp {c.stamp_ns} ns does not answer "
                           f"the current state at {t_k} ns (episode {self.episode}); {action}")
                 return
@@ -265,6 +283,7 @@ class SimNode(Node):
             try:
                 self.cmd_order.check(c.episode, c.stamp_ns, "joint_commands", action, allow_equal=True)
             except convert.Rejected as err:
+                self.refused.add("joint_commands")
                 self.warn(str(err))
                 return
             self.cmd_tau, self.cmd_answers_ns = c.effort, c.stamp_ns
@@ -274,9 +293,11 @@ class SimNode(Node):
         try:
             tau = convert.read_effort_array(msg, "effort_controller/commands", self.names, action)
         except convert.Rejected as err:
+            self.refused.add("effort_controller/commands")
             self.warn(str(err))
             return
         if self.lockstep:
+            self.refused.add("effort_controller/commands")
             self.warn("effort_lockstep", "effort_controller/commands: carries no stamp, so it cannot "
                       "answer a state in lockstep; use joint_commands or mode:=realtime; command ignored")
             return
@@ -312,6 +333,7 @@ class SimNode(Node):
 
     def _refuse_goal(self, line: str) -> None:
         self.stats["goals_refused"] += 1
+        self.refused.add("task/goal")
         self.warn(line)
 
     # ---- stepping ------------------------------------------------------------------------
