@@ -44,6 +44,7 @@ import time
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
 from trpl_ros.control import PDGravityController
@@ -170,14 +171,27 @@ class SimNode(Node):
     # ---- episodes ------------------------------------------------------------------------
 
     def _check_params(self, params) -> SetParametersResult:
+        # reset_context / reset_seed are dynamically typed (an empty list has no type), so any
+        # type can arrive here: anything but a number array (seed: integers >= 0) is refused.
         for prm in params:
             if prm.name == "reset_context":
+                if prm.type_ not in (Parameter.Type.NOT_SET, Parameter.Type.DOUBLE_ARRAY,
+                                     Parameter.Type.INTEGER_ARRAY):
+                    return self._refuse_param(f"reset_context: expected a number array, got {prm.type_.name}")
                 ctx = np.asarray(prm.value if prm.value is not None else [], dtype=float)
                 if ctx.size and not np.all(np.isfinite(ctx)):
-                    return SetParametersResult(successful=False, reason="reset_context: NaN/inf")
-            if prm.name == "reset_seed" and any(int(w) < 0 for w in (prm.value or [])):
-                return SetParametersResult(successful=False, reason="reset_seed: expected integers >= 0")
+                    return self._refuse_param("reset_context: NaN/inf")
+            if prm.name == "reset_seed":
+                if prm.type_ not in (Parameter.Type.NOT_SET, Parameter.Type.INTEGER_ARRAY):
+                    return self._refuse_param(f"reset_seed: expected an integer array, got {prm.type_.name}")
+                if any(int(w) < 0 for w in (prm.value or [])):
+                    return self._refuse_param("reset_seed: expected integers >= 0")
         return SetParametersResult(successful=True)
+
+    def _refuse_param(self, reason: str) -> SetParametersResult:
+        self.refused.add("sim/set_parameters")
+        self.warn(f"{reason}; parameter not set")
+        return SetParametersResult(successful=False, reason=reason)
 
     def _new_episode(self, context, rng=None) -> None:
         self.sim.reset(context=context, rng=self.rng if rng is None else rng)  # ValueError on a bad context
@@ -203,13 +217,14 @@ class SimNode(Node):
 
     def on_reset(self, request, response):
         ctx = common.list_param(self, "reset_context")
-        context = np.asarray(ctx, dtype=float) if ctx else None
-        words = [int(w) for w in common.list_param(self, "reset_seed")]
-        rng = np.random.default_rng(words) if words else None
         was = (self.episode, self.sim.step_index, self.episode_return, self.active)
         try:
+            # (_check_params keeps both numeric; a value given at startup was never checked.)
+            context = np.asarray(ctx, dtype=float) if ctx else None
+            words = [int(w) for w in common.list_param(self, "reset_seed")]
+            rng = np.random.default_rng(words) if words else None
             self._new_episode(context, rng)
-        except ValueError as err:
+        except (ValueError, TypeError) as err:
             response.success = False
             response.message = f"sim/reset: rejected reset_context {ctx}: {err}; episode not reset"
             self.refused.add("sim/reset")
