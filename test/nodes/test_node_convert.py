@@ -122,3 +122,18 @@ def test_episode_and_step_labels_take_ascii_digits_only(tag):
     with pytest.raises(convert.Rejected):
         convert.parse_step_label(f"episode:1/step:{tag[8:]}", "t", "x")
     assert convert.parse_step_label("episode:12/step:3", "t", "x") == (12, 3)
+
+
+def test_observation_layout_is_checked_whole():
+    """[k, obs_dim, obs..., context...]: a negative, fractional or too large obs_dim, or k not
+    the label's step, is refused. goal_switch_node once sliced data[2:2 + obs_dim] unchecked, so
+    obs_dim -3 or 10**9 passed a 31-value message as a box-pushing observation (fuzz test)."""
+    def msg(data, label="episode:2/step:5"):
+        return convert.make_tagged_array(label, data)
+
+    ep, k, obs, ctx = convert.read_observation(msg([5, 2, 0.1, 0.2, 7.0]), "task/observation", "x")
+    assert (ep, k, obs.tolist(), ctx.tolist()) == (2, 5, [0.1, 0.2], [7.0])
+    assert convert.read_observation(msg([5, 0]), "t", "x")[2].size == 0
+    for bad in ([5, -1, 1, 2, 3], [5, 1.5, 1, 2, 3], [5, 4, 1, 2, 3], [5, 1e9, 1, 2], [4, 1, 1, 2], [5]):
+        with pytest.raises(convert.Rejected, match="task/observation"):
+            convert.read_observation(msg(bad), "task/observation", "x")

@@ -252,6 +252,19 @@ def read_tagged_array(msg: Float64MultiArray, topic: str, action: str, size: int
     return episode, step, data
 
 
+def read_observation(msg: Float64MultiArray, topic: str, action: str) -> tuple[int, int, np.ndarray, np.ndarray]:
+    """A ``task/observation`` -> (episode, step, obs [obs_dim], context [rest]). The layout is
+    [k, obs_dim, obs..., context...]: k must equal the label's step and obs_dim be a whole number
+    0 <= obs_dim <= size - 2 (a negative or fractional one would slice some other vector)."""
+    episode, k, data = read_tagged_array(msg, topic, action, min_size=2)
+    n = data[1]
+    if data[0] != k or n != math.floor(n) or not 0 <= n <= data.size - 2:
+        raise Rejected(f"{topic}: layout [k, obs_dim, obs..., context...] broken (size {data.size}, k {data[0]:g} "
+                       f"for step {k}, obs_dim {n:g}); {action}")
+    n = int(n)
+    return episode, k, data[2:2 + n].copy(), data[2 + n:].copy()
+
+
 @dataclass(frozen=True)
 class GoalPose:
     """A parsed ``task/goal``: stamp (ns), position [3] m and quaternion (w, x, y, z) [4]."""

@@ -72,8 +72,7 @@ class GoalSwitchNode(Node):
 
     def on_obs(self, msg) -> None:
         try:
-            episode, k, data = convert.read_tagged_array(msg, "task/observation", "observation ignored", min_size=2)
-            obs = data[2:2 + int(data[1])]
+            episode, k, obs, _ = convert.read_observation(msg, "task/observation", "observation ignored")
             if obs.size < _GOAL_Q.stop:
                 raise convert.Rejected(f"task/observation: expected a box-pushing observation (>= {_GOAL_Q.stop} "
                                        f"values), got {obs.size}; observation ignored")

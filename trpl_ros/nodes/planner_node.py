@@ -242,18 +242,14 @@ class PlannerNode(Node):
 
     def on_obs(self, msg) -> None:
         try:
-            episode, k, data = convert.read_tagged_array(msg, "task/observation", "observation ignored", min_size=2)
-            obs_dim = int(data[1])
-            if data.size < 2 + obs_dim or int(data[0]) != k:
-                raise convert.Rejected(f"task/observation: layout [k, obs_dim, obs..., context...] broken "
-                                       f"(size {data.size}); observation ignored")
+            episode, k, obs, context = convert.read_observation(msg, "task/observation", "observation ignored")
         except convert.Rejected as err:
             self.refused.add("task/observation")
             self.warn(str(err))
             return
         if not self.busy or (self.episode is not None and episode != self.episode):
             return
-        self.ep["obs"][k] = (episode, data[2:2 + obs_dim].copy(), data[2 + obs_dim:].copy())
+        self.ep["obs"][k] = (episode, obs, context)
         self._try_plan(k)
 
     def on_state(self, msg) -> None:
