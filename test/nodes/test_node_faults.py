@@ -4,6 +4,7 @@ Each test prints its figure (``FIGURE ...``; run with ``-s`` to see it)."""
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -257,3 +258,85 @@ def test_one_of_two_stacks_killed_the_learner_goes_on_and_the_dead_one_shows(spa
     print(f"\nFIGURE one of two stacks kill -9: learner went on {final['iteration'] - it0} iterations in "
           f"{t_on - t_kill:.1f} s on /env0 alone; accepted_by_source {final['learner/accepted_by_source']}, "
           f"silent_s_by_source {final['learner/silent_s_by_source']}, lost {final['learner/episodes_lost']}")
+
+
+@pytest.mark.timeout(200)
+def test_learner_killed_mid_training_resumes_versions_in_order_and_counts_each_record_once(
+        spawn, python, probe, tmp_path, repo_root):
+    """kill -9 of learner_node in topic mode, restarted with resume:=auto. The checkpoint holds
+    the ledger, so the resumed learner continues the accounting: records it had before the
+    checkpoint come back (the planners' transient_local history) as duplicates, the ones in
+    flight (heard after the checkpoint, or published while no learner ran) are accounted once,
+    a gap would be lost; policy versions only go up."""
+    import json
+
+    from test_node_learner import HORIZON as L_HORIZON, TOPIC_OVERRIDES, stack
+    from trpl_ros.learning.checkpoint import read_meta
+    from trpl_ros.nodes.planner_node import payload_version
+
+    config = str(repo_root / "config/experiments/mp3_box_pushing_dense.yaml")
+    out = tmp_path / "run"
+    args = dict(config=config, overrides=TOPIC_OVERRIDES, rollouts="topic", out_dir=str(out), iterations=100,
+                on_done="stay")
+    p = probe()
+    metrics_msgs = p.record("learner/metrics")
+    policies = p.record("learner/policy")
+    learner = spawn("learner", *node_cmd(python, "learner_node", **args))
+    sim, ctrl, planner = stack(spawn, python, "/env0", 0, {"horizon": L_HORIZON})
+    wait_ready(learner, sim, ctrl, planner, timeout_s=80.0)
+
+    def metrics():
+        return [json.loads(m.data) for m in metrics_msgs]
+
+    def planner_sequence():
+        seqs = [int(s) for s in re.findall(r", sequence (\d+)", planner.log())]
+        return seqs[-1] if seqs else -1
+
+    assert p.spin_until(lambda: bool(metrics()) and metrics()[-1]["iteration"] >= 3, 90.0), learner.log()
+    it_killed = metrics()[-1]["iteration"]
+    learner.proc.kill()
+    learner.proc.wait()
+    t_kill = time.monotonic()
+    latest = out / "checkpoints" / "latest.safetensors"
+    saved = read_meta(latest)
+    frontier = saved["ledger"]["next_sequence"]["/env0"]  # records 0..frontier-1 are in the checkpoint's ledger
+    seq_at_kill = planner_sequence()
+    # The stack goes on without a learner; its records wait in the planner's writer history.
+    assert p.spin_until(lambda: planner_sequence() >= seq_at_kill + 2, 30.0), planner.log()
+    learner2 = spawn("learner2", *node_cmd(python, "learner_node", resume="auto", **args))
+    assert learner2.wait_for_log("ledger resumed from", 60.0), learner2.log()
+    seq_at_restart = planner_sequence()
+    it_saved = saved["iteration"]
+    assert p.spin_until(lambda: metrics()[-1]["iteration"] >= it_saved + 3, 90.0), learner2.log()
+    t_on = time.monotonic()
+    p.spin_for(0.3)
+    final = metrics()[-1]
+
+    # Policy versions only go up: at the probe (in arrival order) and at the planner.
+    versions = [payload_version(bytes(m.data)) for m in policies]
+    assert versions == sorted(versions) and it_saved in versions and versions[-1] >= it_saved + 3, versions
+    loaded = [int(v) for v in re.findall(r"policy version (\d+) loaded", planner.log())]
+    assert loaded == sorted(loaded) and loaded[-1] > it_saved, loaded
+    # The resumed learner's iterations continue from the checkpoint's, none repeated.
+    after = [m["iteration"] for m in metrics() if m["iteration"] > it_saved]
+    assert after[:3] == [it_saved + 1, it_saved + 2, it_saved + 3], [m["iteration"] for m in metrics()]
+    # No episode counted twice: the accepted ones (across both processes) are exactly those trained
+    # on plus the pending ones, and every sequence heard is in exactly one bucket.
+    n = int(final["charts/episodes"])
+    assert final["learner/episodes_accepted"] == final["iteration"] * n + final["learner/episodes_pending"], final
+    heard = final["learner/last_sequence"]["/env0"] + 1
+    buckets = sum(final[f"learner/episodes_{k}"] for k in ("accepted", "stale", "ahead", "evaluation", "rejected",
+                                                          "lost", "before_start"))
+    assert buckets == heard, (buckets, heard, final)
+    assert final["learner/episodes_before_start"] == 0
+    in_flight = seq_at_restart + 1 - frontier
+    assert in_flight >= 2
+    # The planner's history (depth 100) still held every record in flight: none lost.
+    assert final["learner/episodes_lost"] == 0 and final["learner/episodes_duplicate"] >= 1, final
+    assert planner.alive() and sim.alive() and ctrl.alive() and learner2.alive()
+    print(f"\nFIGURE learner kill -9 after iteration {it_killed} (checkpoint "
+          f"{it_saved}, ledger frontier {frontier}): resumed and went on {final['iteration'] - it_saved} iterations in "
+          f"{t_on - t_kill:.1f} s; versions {versions[0]}..{versions[-1]} in order; {in_flight} records in flight "
+          f"accounted once, {final['learner/episodes_duplicate']} replayed ones counted duplicate, "
+          f"lost {final['learner/episodes_lost']}; accepted {final['learner/episodes_accepted']} = "
+          f"{final['iteration']} x {n} + {final['learner/episodes_pending']} pending")

@@ -40,7 +40,7 @@ from std_msgs.msg import String, UInt8MultiArray
 
 from trpl_ros.learning.algorithms import policy_update
 from trpl_ros.learning.algorithms.mp3 import mp3_batch
-from trpl_ros.learning.checkpoint import CheckpointError
+from trpl_ros.learning.checkpoint import CheckpointError, read_meta
 from trpl_ros.learning.config import ConfigError, apply_overrides, to_dict
 from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config, read_experiment_yaml
 from trpl_ros.learning.mp3_trainer import MP3Trainer
@@ -82,8 +82,9 @@ class TopicEpisodes:
         raise RuntimeError("rollouts: topic: episodes arrive on learner/episodes, the learner does not simulate")
 
 
-def build(params: dict) -> tuple[MP3Trainer | MP3VlearnTrainer, str]:
-    """The trainer the parameters describe (new or resumed) and where it came from (log text)."""
+def build(params: dict) -> tuple[MP3Trainer | MP3VlearnTrainer, str, str]:
+    """The trainer the parameters describe (new or resumed), where it came from (log text) and
+    the checkpoint it resumed from ('' for a new run)."""
     if params["rollouts"] not in ("local", "topic"):
         raise ValueError(f"rollouts: expected 'local' or 'topic', got {params['rollouts']!r}")
     overrides = [str(o) for o in params["overrides"]]
@@ -111,11 +112,12 @@ def build(params: dict) -> tuple[MP3Trainer | MP3VlearnTrainer, str]:
             from trpl_ros.cli import mp3_wiring
 
             if resume:
-                return mp3_wiring.resume_trainer(resume, edit), f"resumed from {resume}"
-            return mp3_wiring.build_trainer(cfg), f"new run from {params['config']}"
+                return mp3_wiring.resume_trainer(resume, edit), f"resumed from {resume}", resume
+            return mp3_wiring.build_trainer(cfg), f"new run from {params['config']}", ""
         if resume:
-            return trainer_cls.from_checkpoint(resume, TopicEpisodes, config_edit=edit), f"resumed from {resume}"
-        return trainer_cls(cfg, TopicEpisodes), f"new run from {params['config']}"
+            return (trainer_cls.from_checkpoint(resume, TopicEpisodes, config_edit=edit), f"resumed from {resume}",
+                    resume)
+        return trainer_cls(cfg, TopicEpisodes), f"new run from {params['config']}", ""
     except (ConfigError, CheckpointError) as err:
         raise ValueError(str(err)) from None
 
@@ -128,13 +130,15 @@ class LearnerNode(Node):
         if self.p["on_done"] not in ("exit", "stay"):
             raise ValueError(f"on_done: expected 'exit' or 'stay', got {self.p['on_done']!r}")
         self.policy_key = policy_auth.load_key(self.p["policy_key_file"])
-        self.trainer, origin = build(self.p)
+        self.trainer, origin, resumed_from = build(self.p)
         t = self.trainer
         self.topic_mode = self.p["rollouts"] == "topic"
         self.off_policy = bool(getattr(t, "off_policy", False))
         self.warn = convert.ThrottledLog(self.get_logger().warning)
         self.info = convert.ThrottledLog(self.get_logger().info)
         self.ledger = EpisodeLedger()
+        if self.topic_mode:
+            self._keep_ledger_in_checkpoints(resumed_from)
         self.refused = common.Refusals()
         self.pending: list[Episode] = []
         self.heard_at: dict[str, float] = {}  # source -> wall time of its last record (a dead stack goes silent)
@@ -164,6 +168,38 @@ class LearnerNode(Node):
         if t.iteration >= t.cfg.trainer.iterations:
             self.create_timer(0.01, self._finish)
         common.stats_service(self, self.snapshot)
+
+    def _keep_ledger_in_checkpoints(self, resumed_from: str) -> None:
+        """Topic mode: every checkpoint also holds the ledger (metadata ``ledger``: next sequence,
+        counts and accepted per source), written in the same atomic save as the weights, and a
+        resumed learner continues it. So a restarted learner (after ``kill -9`` too) counts a
+        record it already had before the checkpoint as a duplicate, not as a new episode, and a
+        gap as lost. Episodes accepted but not yet trained on when a checkpoint is written die
+        with the process: the saved ledger counts them as lost, not accepted."""
+        t = self.trainer
+        if resumed_from:
+            saved = read_meta(resumed_from).get("ledger")
+            if isinstance(saved, dict):
+                self.ledger = EpisodeLedger(
+                    next_sequence={str(s): int(n) for s, n in saved["next_sequence"].items()},
+                    counts={**self.ledger.counts, **{k: int(v) for k, v in saved["counts"].items()}},
+                    accepted_by_source={str(s): int(n) for s, n in saved["accepted_by_source"].items()})
+                self.get_logger().info(f"ledger resumed from {resumed_from}: {json.dumps(self.ledger.counts)}, "
+                                       f"next sequences {json.dumps(self.ledger.next_sequence)}")
+        state_tensors = t.state_tensors
+
+        def with_ledger():
+            tensors, meta = state_tensors()
+            counts, by_source = dict(self.ledger.counts), dict(self.ledger.accepted_by_source)
+            for e in self.pending:
+                counts["accepted"] -= 1
+                counts["lost"] += 1
+                by_source[e.source] -= 1
+            meta["ledger"] = {"next_sequence": dict(self.ledger.next_sequence), "counts": counts,
+                              "accepted_by_source": by_source}
+            return tensors, meta
+
+        t.state_tensors = with_ledger  # what trainer.save (CheckpointCallback, close) writes
 
     def snapshot(self) -> dict:
         return {"counts": self.ledger.counts, "refused": self.refused, "state": {
