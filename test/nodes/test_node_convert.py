@@ -137,3 +137,16 @@ def test_observation_layout_is_checked_whole():
     for bad in ([5, -1, 1, 2, 3], [5, 1.5, 1, 2, 3], [5, 4, 1, 2, 3], [5, 1e9, 1, 2], [4, 1, 1, 2], [5]):
         with pytest.raises(convert.Rejected, match="task/observation"):
             convert.read_observation(msg(bad), "task/observation", "x")
+
+
+def test_joint_messages_stamped_before_zero_or_off_canonical_are_refused():
+    """A new episode's state stamped at -1 s once went through read_joint_state, and a
+    controller_node without require_trajectory answered it: ns_to_stamp(-1e9) raised ValueError
+    out of the callback and stopped the node (fuzz test)."""
+    msg = convert.make_joint_state(0, 1, NAMES, np.zeros(7), np.zeros(7))
+    for sec, nsec in ((-1, 0), (-1, 999_999_999), (0, 1_000_000_000)):
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
+        with pytest.raises(convert.Rejected, match="header.stamp"):
+            convert.read_joint_state(msg, "joint_states", NAMES)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 3, 999_999_999
+    assert convert.read_joint_state(msg, "joint_states", NAMES).stamp_ns == 3_999_999_999

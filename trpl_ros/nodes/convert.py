@@ -125,9 +125,14 @@ def read_joint_state(msg: JointState, topic: str, expected_names, fields=("posit
     """Validate a JointState and return the requested fields as float64 [dof] arrays."""
     order = reorder_index(msg.name, expected_names, topic, action)
     episode = parse_episode(msg.header.frame_id, topic, action) if need_episode else -1
+    stamp = msg.header.stamp
+    if stamp.sec < 0 or stamp.nanosec >= NS_PER_S:
+        # Sim time starts at 0; an answer stamped before it cannot be published back (ns_to_stamp).
+        raise Rejected(f"{topic}: header.stamp sec {stamp.sec}, nanosec {stamp.nanosec}: expected sec >= 0 and "
+                       f"nanosec < 1e9; {action}")
     plural = {"position": "positions", "velocity": "velocities", "effort": "efforts"}
     out = {f: joint_vector(getattr(msg, f), order, plural[f], topic, expected_names, action) for f in fields}
-    return JointSample(stamp_to_ns(msg.header.stamp), episode, **out)
+    return JointSample(stamp_to_ns(stamp), episode, **out)
 
 
 def _doubles(values) -> array.array:
