@@ -22,7 +22,6 @@ import json
 import math
 import os
 import re
-import signal
 import time
 
 import numpy as np
@@ -41,7 +40,6 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from nodes_stack import node_cmd, wait_ready
 from test_node_learner import HORIZON, TOPIC_OVERRIDES
-from trpl_ros.learning.checkpoint import sealed_header
 from trpl_ros.learning.mp3_skill import load_skill
 from trpl_ros.nodes import convert, policy_auth
 from trpl_ros.nodes.contract import endpoint, joint_names
@@ -469,6 +467,11 @@ def _joint_msg(tag: str, **fields) -> JointState:
     return msg
 
 
+def _stamped(msg, sec: int, nanosec: int):
+    msg.header.stamp = Time(sec=sec, nanosec=nanosec)
+    return msg
+
+
 def _param(name: str, type_: int, **value) -> Parameter:
     return Parameter(name=name, value=ParameterValue(type=type_, **value))
 
@@ -622,6 +625,17 @@ def test_fuzz_every_subscribed_topic_and_service(spawn, python, probe, tmp_path,
         fz.expect_refused(S, "joint_commands", kind)
 
     fuzz_commands()
+
+    @run
+    @given(st.data())
+    def fuzz_command_stamps(data):  # valid commands that answer no state the sim has (order, repeats)
+        episode, stamp_ns = commands_order(data.draw)
+        msg = convert.make_joint_state(stamp_ns, episode, NAMES, effort=data.draw(st.lists(FINITE, min_size=7, max_size=7)))
+        fz.count("joint_commands", S, "order")
+        pub.publish(msg)
+        fz.expect_refused(S, "joint_commands", "order")
+
+    fuzz_command_stamps()
     # The same bad command 30 times: 30 refusals, the line said once a second.
     burst = _joint_msg("episode:0", effort=np.zeros(6))
     t_burst = time.monotonic()
@@ -703,6 +717,9 @@ def test_fuzz_every_subscribed_topic_and_service(spawn, python, probe, tmp_path,
 
     @run
     @given(bad_joint_message(("position", "velocity"), 0, CTRL_LAST_NS + DT_NS, states_order))
+    @example(("negative_stamp", _stamped(_joint_msg("episode:1", position=np.zeros(7), velocity=np.zeros(7)), -1, 0)))
+    @example(("nanosec_overflow", _stamped(_joint_msg("episode:1", position=np.zeros(7), velocity=np.zeros(7)), 20,
+                                           2 * convert.NS_PER_S)))
     def fuzz_states(case):
         kind, msg = case
         fz.count("joint_states", C, kind)
@@ -714,6 +731,24 @@ def test_fuzz_every_subscribed_topic_and_service(spawn, python, probe, tmp_path,
         fz.expect_refused(P, "joint_states", kind)
 
     fuzz_states()
+
+    @run
+    @given(st.data())
+    def fuzz_state_stamps(data):  # valid states older than the controller's newest, repeated ones
+        episode, stamp_ns = states_order(data.draw)
+        if stamp_ns < 0:
+            stamp_ns = -stamp_ns % CTRL_LAST_NS  # (negative stamps: the explicit examples above)
+        q, qd = (data.draw(st.lists(FINITE, min_size=7, max_size=7)) for _ in range(2))
+        fz.count("joint_states", C, "order")
+        state_pub.publish(convert.make_joint_state(stamp_ns, episode, NAMES, q, qd))
+        fz.expect_refused(C, "joint_states", "order")
+
+    fuzz_state_stamps()
+    # The newest state again (a resend): answered or held again, not refused, nothing changes.
+    for _ in range(3):
+        state_pub.publish(convert.make_joint_state(CTRL_LAST_NS, 0, NAMES, np.zeros(7), np.zeros(7)))
+    p.spin_for(0.2)
+    fz.expect_unchanged(C)
     fz.expect_unchanged(P)
 
     pub_traj = fz.publisher(f"{NS}/planner/joint_trajectory", "planner/joint_trajectory")
@@ -837,7 +872,6 @@ def test_fuzz_every_subscribed_topic_and_service(spawn, python, probe, tmp_path,
         pattern = LOG_PATTERNS.get(name, name)
         warn = [line for line in logs[node].splitlines() if "[WARN]" in line and re.search(pattern, line)]
         entry["log_lines"] = len(warn)
-        entry["suppressed"] = sum(int(m) for m in re.findall(r"\((\d+) similar messages suppressed\)", "\n".join(warn)))
         print(f"FUZZ {json.dumps(entry, sort_keys=True)}")
         assert entry["refused"] == entry["tried"], entry
     assert "Traceback" not in "".join(logs.values())
