@@ -762,6 +762,19 @@ def test_fuzz_every_subscribed_topic_and_service(spawn, python, probe, tmp_path,
         fz.expect_refused(C, "planner/joint_trajectory", kind)
 
     fuzz_trajectories()
+    # Segments of a later episode are held until the sim gets there, at most MAX_FUTURE_SEGMENTS:
+    # a flood of them is refused, not stored without bound.
+    from trpl_ros.nodes.controller_node import MAX_FUTURE_SEGMENTS
+
+    ahead = convert.make_trajectory([0, DT_NS], np.zeros((2, 7)), np.zeros((2, 7)), 10**6, NAMES)
+    for i in range(MAX_FUTURE_SEGMENTS):  # one at a time: a burst could overrun the reader's queue (depth 10)
+        pub_traj.publish(ahead)
+        assert p.spin_until(lambda: fz.stats(C)["state"]["future"] == i + 1, 20.0), ctrl.log()[-2000:]
+    fz.baseline(C)
+    for _ in range(8):
+        fz.count("planner/joint_trajectory", C, "future_flood")
+        pub_traj.publish(ahead)
+        fz.expect_refused(C, "planner/joint_trajectory", "future_flood")
 
     pub_obs = fz.publisher(f"{NS}/task/observation", "task/observation")
 

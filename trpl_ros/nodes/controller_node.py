@@ -27,6 +27,8 @@ from trpl_ros.sim.rollout import RolloutConfig
 from trpl_ros.sim.tasks import make_task
 from trpl_ros.sim.timing import ns_to_s
 
+MAX_FUTURE_SEGMENTS = 32  # segments of later episodes held (a planner ahead of the sim sends a few)
+
 GAIN_PRESETS = {"1khz": GAINS_1KHZ, "100hz": GAINS_100HZ, "thesis_50hz": GAINS_THESIS_50HZ}
 
 DEFAULTS = {
@@ -128,6 +130,12 @@ class ControllerNode(Node):
             return
         if seg.episode > self.episode:
             # The planner can be faster than the sim's first state of a new episode.
+            if len(self.future) >= MAX_FUTURE_SEGMENTS:
+                self.refused.add("planner/joint_trajectory")
+                self.warn("trajectory_future", f"planner/joint_trajectory: {MAX_FUTURE_SEGMENTS} segments of later "
+                          f"episodes held already (this one for episode {seg.episode}, current {self.episode}); "
+                          "trajectory ignored")
+                return
             self.future.append(seg)
             return
         self._use(seg)
