@@ -111,3 +111,42 @@ def test_throttled_logs_of_two_severities_share_one_rclpy_logger():
     logger = get_logger("throttled_log_test")
     info, warn, error = (convert.ThrottledLog(fn) for fn in (logger.info, logger.warning, logger.error))
     assert info("applied") and warn("refused") and error("diverged") and info("applied again")
+
+
+@pytest.mark.parametrize("tag", ["episode:²", "episode:١", "episode:-1", "episode:", "episode:1e3", "episode: 1"])
+def test_episode_and_step_labels_take_ascii_digits_only(tag):
+    """'²'.isdigit() is True but int('²') raises: such a label once escaped as a plain ValueError
+    (not Rejected) from every subscriber's callback and stopped the node (found by the fuzz test)."""
+    with pytest.raises(convert.Rejected, match="expected header.frame_id"):
+        convert.parse_episode(tag, "t", "x")
+    with pytest.raises(convert.Rejected):
+        convert.parse_step_label(f"episode:1/step:{tag[8:]}", "t", "x")
+    assert convert.parse_step_label("episode:12/step:3", "t", "x") == (12, 3)
+
+
+def test_observation_layout_is_checked_whole():
+    """[k, obs_dim, obs..., context...]: a negative, fractional or too large obs_dim, or k not
+    the label's step, is refused. goal_switch_node once sliced data[2:2 + obs_dim] unchecked, so
+    obs_dim -3 or 10**9 passed a 31-value message as a box-pushing observation (fuzz test)."""
+    def msg(data, label="episode:2/step:5"):
+        return convert.make_tagged_array(label, data)
+
+    ep, k, obs, ctx = convert.read_observation(msg([5, 2, 0.1, 0.2, 7.0]), "task/observation", "x")
+    assert (ep, k, obs.tolist(), ctx.tolist()) == (2, 5, [0.1, 0.2], [7.0])
+    assert convert.read_observation(msg([5, 0]), "t", "x")[2].size == 0
+    for bad in ([5, -1, 1, 2, 3], [5, 1.5, 1, 2, 3], [5, 4, 1, 2, 3], [5, 1e9, 1, 2], [4, 1, 1, 2], [5]):
+        with pytest.raises(convert.Rejected, match="task/observation"):
+            convert.read_observation(msg(bad), "task/observation", "x")
+
+
+def test_joint_messages_stamped_before_zero_or_off_canonical_are_refused():
+    """A new episode's state stamped at -1 s once went through read_joint_state, and a
+    controller_node without require_trajectory answered it: ns_to_stamp(-1e9) raised ValueError
+    out of the callback and stopped the node (fuzz test)."""
+    msg = convert.make_joint_state(0, 1, NAMES, np.zeros(7), np.zeros(7))
+    for sec, nsec in ((-1, 0), (-1, 999_999_999), (0, 1_000_000_000)):
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
+        with pytest.raises(convert.Rejected, match="header.stamp"):
+            convert.read_joint_state(msg, "joint_states", NAMES)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 3, 999_999_999
+    assert convert.read_joint_state(msg, "joint_states", NAMES).stamp_ns == 3_999_999_999

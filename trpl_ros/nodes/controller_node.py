@@ -25,6 +25,8 @@ from trpl_ros.nodes import common, convert
 from trpl_ros.nodes.contract import joint_names
 from trpl_ros.robot.kinematics import load_pinocchio_model
 
+MAX_FUTURE_SEGMENTS = 32  # segments of later episodes held (a planner ahead of the sim sends a few)
+
 DEFAULTS = {
     "gains": "task",             # "task": the gains the rollouts use for `task` (control.gains.task_gains),
                                  # or a preset name; kp / kd below override either when non-empty
@@ -67,15 +69,26 @@ class ControllerNode(Node):
         self.future: list[convert.Segment] = []         # segments of an episode not yet seen
         self.state_order = convert.StampOrder()
         self.answered = 0
+        self.refused = common.Refusals()
 
         self.pub_cmd = common.publisher(self, "joint_commands")
         self.pub_des = common.publisher(self, "controller/desired_state")
         self.pub_err = common.publisher(self, "controller/tracking_error")
         common.subscription(self, "joint_states", self.on_state)
         common.subscription(self, "planner/joint_trajectory", self.on_trajectory)
+        common.stats_service(self, self.snapshot)
 
     def close(self) -> None:
-        pass
+        print(f"controller_node stats: {json.dumps({'answered': self.answered, 'refused': self.refused})}",
+              flush=True)
+
+    def snapshot(self) -> dict:
+        seg = self.segment
+        return {"answered": self.answered, "refused": self.refused, "state": {
+            "episode": self.episode, "last_state": self.state_order.last,
+            "pending": None if self.pending is None else self.pending.stamp_ns,
+            "segment": None if seg is None else [seg.episode, seg.start_ns, seg.end_ns],
+            "future": len(self.future)}}
 
     # ---- inputs --------------------------------------------------------------------------
 
@@ -87,6 +100,7 @@ class ControllerNode(Node):
             self.state_order.check(s.episode, s.stamp_ns, "joint_states", "state not answered",
                                    allow_equal=True)
         except convert.Rejected as err:
+            self.refused.add("joint_states")
             self.warn(str(err))
             return
         if s.episode != self.episode:
@@ -100,14 +114,22 @@ class ControllerNode(Node):
         try:
             seg = convert.read_trajectory(msg, "planner/joint_trajectory", self.names)
         except convert.Rejected as err:
+            self.refused.add("planner/joint_trajectory")
             self.warn(str(err))
             return
         if seg.episode < self.episode:
+            self.refused.add("planner/joint_trajectory")
             self.warn("trajectory_stale", f"planner/joint_trajectory: segment of episode {seg.episode} "
                       f"arrived during episode {self.episode}; trajectory ignored")
             return
         if seg.episode > self.episode:
             # The planner can be faster than the sim's first state of a new episode.
+            if len(self.future) >= MAX_FUTURE_SEGMENTS:
+                self.refused.add("planner/joint_trajectory")
+                self.warn("trajectory_future", f"planner/joint_trajectory: {MAX_FUTURE_SEGMENTS} segments of later "
+                          f"episodes held already (this one for episode {seg.episode}, current {self.episode}); "
+                          "trajectory ignored")
+                return
             self.future.append(seg)
             return
         self._use(seg)

@@ -54,10 +54,15 @@ def episode_tag(episode: int) -> str:
     return f"episode:{int(episode)}"
 
 
+def _is_number(text: str) -> bool:
+    """ASCII decimal digits only: ``str.isdigit`` also accepts e.g. '²', which ``int`` refuses."""
+    return text.isascii() and text.isdigit()
+
+
 def parse_episode(tag: str, topic: str, action: str) -> int:
     """``episode:<n>`` (optionally followed by ``/...``) -> n; Rejected otherwise."""
     head = tag.split("/", 1)[0]
-    if head.startswith("episode:") and head[8:].isdigit():
+    if head.startswith("episode:") and _is_number(head[8:]):
         return int(head[8:])
     raise Rejected(f"{topic}: expected header.frame_id 'episode:<n>', got {tag!r}; {action}")
 
@@ -120,9 +125,14 @@ def read_joint_state(msg: JointState, topic: str, expected_names, fields=("posit
     """Validate a JointState and return the requested fields as float64 [dof] arrays."""
     order = reorder_index(msg.name, expected_names, topic, action)
     episode = parse_episode(msg.header.frame_id, topic, action) if need_episode else -1
+    stamp = msg.header.stamp
+    if stamp.sec < 0 or stamp.nanosec >= NS_PER_S:
+        # Sim time starts at 0; an answer stamped before it cannot be published back (ns_to_stamp).
+        raise Rejected(f"{topic}: header.stamp sec {stamp.sec}, nanosec {stamp.nanosec}: expected sec >= 0 and "
+                       f"nanosec < 1e9; {action}")
     plural = {"position": "positions", "velocity": "velocities", "effort": "efforts"}
     out = {f: joint_vector(getattr(msg, f), order, plural[f], topic, expected_names, action) for f in fields}
-    return JointSample(stamp_to_ns(msg.header.stamp), episode, **out)
+    return JointSample(stamp_to_ns(stamp), episode, **out)
 
 
 def _doubles(values) -> array.array:
@@ -226,7 +236,7 @@ def make_tagged_array(label: str, data) -> Float64MultiArray:
 def parse_step_label(label: str, topic: str, action: str) -> tuple[int, int]:
     """``episode:<n>/step:<k>`` -> (n, k)."""
     parts = label.split("/")
-    if len(parts) == 2 and parts[1].startswith("step:") and parts[1][5:].isdigit():
+    if len(parts) == 2 and parts[1].startswith("step:") and _is_number(parts[1][5:]):
         return parse_episode(parts[0], topic, action), int(parts[1][5:])
     raise Rejected(f"{topic}: expected layout label 'episode:<n>/step:<k>', got {label!r}; {action}")
 
@@ -245,6 +255,19 @@ def read_tagged_array(msg: Float64MultiArray, topic: str, action: str, size: int
     if not np.all(np.isfinite(data)):
         raise Rejected(f"{topic}: non-finite values (NaN/inf) at {np.flatnonzero(~np.isfinite(data)).tolist()}; {action}")
     return episode, step, data
+
+
+def read_observation(msg: Float64MultiArray, topic: str, action: str) -> tuple[int, int, np.ndarray, np.ndarray]:
+    """A ``task/observation`` -> (episode, step, obs [obs_dim], context [rest]). The layout is
+    [k, obs_dim, obs..., context...]: k must equal the label's step and obs_dim be a whole number
+    0 <= obs_dim <= size - 2 (a negative or fractional one would slice some other vector)."""
+    episode, k, data = read_tagged_array(msg, topic, action, min_size=2)
+    n = data[1]
+    if data[0] != k or n != math.floor(n) or not 0 <= n <= data.size - 2:
+        raise Rejected(f"{topic}: layout [k, obs_dim, obs..., context...] broken (size {data.size}, k {data[0]:g} "
+                       f"for step {k}, obs_dim {n:g}); {action}")
+    n = int(n)
+    return episode, k, data[2:2 + n].copy(), data[2 + n:].copy()
 
 
 @dataclass(frozen=True)

@@ -80,9 +80,10 @@ class PlannerNode(Node):
         self.generator = torch.Generator().manual_seed(int(self.p["seed"]))
         self.skill = None
         self.version = -1
-        self.pending_payload: bytes | None = None
+        self.pending_policy: tuple | None = None  # (skill, task, version) checked, waiting for the episode's end
         self.policy_key = policy_auth.load_key(self.p["policy_key_file"])
         self.policy_counts = {"accepted": 0, policy_auth.UNSIGNED: 0, policy_auth.BAD_SIGNATURE: 0, "invalid": 0}
+        self.refused = common.Refusals()
         self.index = 0                # episodes started by this planner
         self.sequence = 0             # records published
         self.episode = None           # the sim's episode id of the running episode
@@ -108,12 +109,21 @@ class PlannerNode(Node):
         if self.p["policy_checkpoint"]:
             try:
                 path = resolve_skill(self.p["policy_checkpoint"])
-                self._install(load_skill(path), "checkpoint", int(read_meta(path).get("iteration", 0)))
+                skill = load_skill(path)
+                _warm_up(skill, _skill_task(skill), self.names)
+                self._install(skill, _skill_task(skill), "checkpoint", int(read_meta(path).get("iteration", 0)))
             except CheckpointError as err:
                 raise ValueError(f"policy_checkpoint: {err}") from None
         self.create_timer(0.2, self._maybe_start)
+        common.stats_service(self, self.snapshot)
+
+    def snapshot(self) -> dict:
+        return {"policy_counts": self.policy_counts, "refused": self.refused, "state": {
+            "version": self.version, "busy": self.busy, "index": self.index, "sequence": self.sequence,
+            "episode": self.episode, "pending_policy": self.pending_policy is not None}}
 
     def close(self) -> None:
+        print(f"planner_node stats: {json.dumps(self.snapshot())}", flush=True)
         if not self.p["policy_checkpoint"]:
             print(f"planner_node policy counts: {json.dumps(self.policy_counts)}", flush=True)
         if self.latency_s:
@@ -123,24 +133,12 @@ class PlannerNode(Node):
 
     # ---- policy --------------------------------------------------------------------------
 
-    def _install(self, skill, where: str, version: int) -> None:
-        self.skill = skill
-        m = skill.meta
-        self.task = make_task(m["task"], **m["task_overrides"])
+    def _install(self, skill, task, where: str, version: int) -> None:
+        self.skill, self.task = skill, task
         self.version = int(version)
-        self._warm_up()
+        m = skill.meta
         self.get_logger().info(f"policy version {self.version} loaded from {where} (task {m['task']}, "
                                f"replan_every {m['replan_every']})")
-
-    def _warm_up(self) -> None:
-        """One replanning pass on dummy inputs with the mean weights (no random numbers drawn, so
-        episodes are unchanged): first-call costs of torch and the primitive stay out of episodes."""
-        m = self.skill.meta
-        obs = np.zeros((1, self.skill.policy.obs_dim - int(m["append_phase"])))
-        weights = self.skill.act(obs, 0)
-        seg = plan_segment(self.skill.mp, weights, 0, np.zeros((1, 7)), np.zeros((1, 7)), self.task,
-                           segment_length(0, m["replan_every"], m["horizon"]))
-        convert.make_trajectory(seg.times_ns, seg.positions[0], seg.velocities[0], 0, self.names)
 
     def on_policy(self, msg: UInt8MultiArray) -> None:
         if self.p["policy_checkpoint"]:
@@ -148,21 +146,26 @@ class PlannerNode(Node):
         data, refused = policy_auth.verify(bytes(msg.data), self.policy_key)
         if refused is not None:
             self.policy_counts[refused] += 1
+            self.refused.add("learner/policy")
             why = "no signature" if refused == policy_auth.UNSIGNED else "signature does not match the stack's key"
             self.warn(f"policy_refused:{refused}", f"learner/policy: {why}; policy refused, keeping version "
                       f"{self.version} ({self.policy_counts[refused]} {refused} so far)")
             return
         try:
-            skill = load_skill(data)
-        except (CheckpointError, ValueError, KeyError, TypeError) as err:
+            # Everything an install does, here: a payload that passes load_skill can still name
+            # an unknown task, carry a non-integer iteration or fail its first replanning pass.
+            skill, task, version = prepare_policy(data, self.names)
+        except POLICY_ERRORS as err:
             self.policy_counts["invalid"] += 1
-            self.warn(f"learner/policy: {err}; policy ignored, keeping version {self.version}")
+            self.refused.add("learner/policy")
+            self.warn(f"learner/policy: {type(err).__name__}: {str(err)[:200]}; policy ignored, keeping "
+                      f"version {self.version}")
             return
         self.policy_counts["accepted"] += 1
         if self.busy:
-            self.pending_payload = data  # hot reload between episodes, never mid-episode
+            self.pending_policy = (skill, task, version)  # hot reload between episodes, never mid-episode
             return
-        self._install(skill, "learner/policy", payload_version(data))
+        self._install(skill, task, "learner/policy", version)
 
     # ---- episodes ------------------------------------------------------------------------
 
@@ -206,9 +209,9 @@ class PlannerNode(Node):
             self.info("no_controller", f"planner/joint_trajectory: fewer than {self.p['min_trajectory_subscribers']} "
                       "subscribers (controller, recorders) yet; episode waits")
             return
-        if self.pending_payload is not None:
-            data, self.pending_payload = self.pending_payload, None
-            self._install(load_skill(data), "learner/policy", payload_version(data))
+        if self.pending_policy is not None:
+            (skill, task, version), self.pending_policy = self.pending_policy, None
+            self._install(skill, task, "learner/policy", version)
         self.busy = True
         m = self.skill.meta
         self.ep = {
@@ -241,23 +244,21 @@ class PlannerNode(Node):
 
     def on_obs(self, msg) -> None:
         try:
-            episode, k, data = convert.read_tagged_array(msg, "task/observation", "observation ignored", min_size=2)
-            obs_dim = int(data[1])
-            if data.size < 2 + obs_dim or int(data[0]) != k:
-                raise convert.Rejected(f"task/observation: layout [k, obs_dim, obs..., context...] broken "
-                                       f"(size {data.size}); observation ignored")
+            episode, k, obs, context = convert.read_observation(msg, "task/observation", "observation ignored")
         except convert.Rejected as err:
+            self.refused.add("task/observation")
             self.warn(str(err))
             return
         if not self.busy or (self.episode is not None and episode != self.episode):
             return
-        self.ep["obs"][k] = (episode, data[2:2 + obs_dim].copy(), data[2 + obs_dim:].copy())
+        self.ep["obs"][k] = (episode, obs, context)
         self._try_plan(k)
 
     def on_state(self, msg) -> None:
         try:
             s = convert.read_joint_state(msg, "joint_states", self.names, action="state ignored")
         except convert.Rejected as err:
+            self.refused.add("joint_states")
             self.warn(str(err))
             return
         if not self.busy or (self.episode is not None and s.episode != self.episode):
@@ -296,6 +297,7 @@ class PlannerNode(Node):
         try:
             episode, k, data = convert.read_tagged_array(msg, "task/reward", "reward ignored", min_size=6)
         except convert.Rejected as err:
+            self.refused.add("task/reward")
             self.warn(str(err))
             return
         if not self.busy or episode != self.episode or self.ep["done"]:
@@ -335,7 +337,6 @@ class PlannerNode(Node):
         self.busy = False
         self.episode = self.last_traj = None
 
-
     def _outcome_summary(self) -> str:
         if not self.outcomes:
             return ""
@@ -345,10 +346,45 @@ class PlannerNode(Node):
         return f": success {wins}/{n} ({wins / n:.2f}), mean return {mean:.6g}"
 
 
+POLICY_ERRORS = (CheckpointError, ValueError, KeyError, TypeError, AttributeError, IndexError, RuntimeError)
+"""What a well-signed but malformed policy payload raises on its way to an install."""
+
+
 def payload_version(data: bytes) -> int:
-    """The policy version (trainer iteration) in a payload that ``load_skill`` already accepted."""
+    """The policy version (trainer iteration) in a payload that ``load_skill`` already accepted;
+    ValueError when it is not an integer."""
     n = int.from_bytes(data[:8], "little")
-    return int(json.loads(json.loads(data[8:8 + n])["__metadata__"]["trpl_ros"]).get("iteration", 0))
+    version = json.loads(json.loads(data[8:8 + n])["__metadata__"]["trpl_ros"]).get("iteration", 0)
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise ValueError(f"policy metadata: iteration {version!r} is not an integer")
+    return version
+
+
+def prepare_policy(data: bytes, names) -> tuple:
+    """(skill, task, version) of a verified ``learner/policy`` payload, after one dry replanning
+    pass; raises one of ``POLICY_ERRORS`` when anything about it is unusable."""
+    skill = load_skill(data)
+    version = payload_version(data)
+    task = _skill_task(skill)
+    _warm_up(skill, task, names)
+    return skill, task, version
+
+
+def _skill_task(skill):
+    m = skill.meta
+    return make_task(m["task"], **m["task_overrides"])
+
+
+def _warm_up(skill, task, names) -> None:
+    """One replanning pass on dummy inputs with the mean weights (no random numbers drawn, so
+    episodes are unchanged): first-call costs of torch and the primitive stay out of episodes,
+    and a policy that cannot plan is found before it is installed."""
+    m = skill.meta
+    obs = np.zeros((1, skill.policy.obs_dim - int(m["append_phase"])))
+    weights = skill.act(obs, 0)
+    seg = plan_segment(skill.mp, weights, 0, np.zeros((1, 7)), np.zeros((1, 7)), task,
+                       segment_length(0, m["replan_every"], m["horizon"]))
+    convert.make_trajectory(seg.times_ns, seg.positions[0], seg.velocities[0], 0, names)
 
 
 def main(args=None) -> int:

@@ -48,6 +48,7 @@ import time
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
@@ -122,6 +123,7 @@ class SimNode(Node):
         self.episode_context = None
         self.episode_return = 0.0
         self.cmd_order = convert.StampOrder()
+        self.refused = common.Refusals()
         self.stats = {"steps": 0, "resent": 0, "safe_hold_steps": 0, "diverged": 0,
                       "goals_applied": 0, "goals_refused": 0,
                       "stalled": 0, "goal_waits": 0, "goal_waits_timed_out": 0}
@@ -147,6 +149,7 @@ class SimNode(Node):
         common.service(self, "sim/pause", self.on_pause)
         common.service(self, "sim/step", self.on_step)
         self.add_on_set_parameters_callback(self._check_params)
+        common.stats_service(self, self.snapshot)
 
         if self.lockstep:
             period = max(0.05, self.p["resend_after_s"] / 2)
@@ -165,19 +168,42 @@ class SimNode(Node):
             self.stats.update(command_age_ms_p50=float(np.percentile(age_ms, 50)),
                               command_age_ms_p99=float(np.percentile(age_ms, 99)),
                               missed_cycles=self.rt_missed, late_ticks=self.rt_late, ticks=len(self.rt_age_s))
-        print(f"sim_node stats: {json.dumps(self.stats)}", flush=True)  # rosout is gone by now
+        print(f"sim_node stats: {json.dumps({**self.stats, 'refused': self.refused})}", flush=True)  # rosout is gone by now
+
+    def snapshot(self) -> dict:
+        """Counters and the episode's state (what ``~/stats`` answers)."""
+        q, qd = self.sim.state()
+        return {**self.stats, "refused": self.refused, "state": {
+            "episode": self.episode, "step": self.sim.step_index, "active": self.active, "paused": self.paused,
+            "held": self.held is not None, "awaiting_goal": self.awaiting_goal, "return": self.episode_return,
+            "q": q.tolist(), "qd": qd.tolist(),
+            # (before the first sim/reset the sim has no goal schedule, so no observation)
+            "observation": np.asarray(self.sim.observation()).tolist() if self.episode >= 0 else None}}
 
     # ---- episodes ------------------------------------------------------------------------
 
     def _check_params(self, params) -> SetParametersResult:
+        # reset_context / reset_seed are dynamically typed (an empty list has no type), so any
+        # type can arrive here: anything but a number array (seed: integers >= 0) is refused.
         for prm in params:
             if prm.name == "reset_context":
+                if prm.type_ not in (Parameter.Type.NOT_SET, Parameter.Type.DOUBLE_ARRAY,
+                                     Parameter.Type.INTEGER_ARRAY):
+                    return self._refuse_param(f"reset_context: expected a number array, got {prm.type_.name}")
                 ctx = np.asarray(prm.value if prm.value is not None else [], dtype=float)
                 if ctx.size and not np.all(np.isfinite(ctx)):
-                    return SetParametersResult(successful=False, reason="reset_context: NaN/inf")
-            if prm.name == "reset_seed" and any(int(w) < 0 for w in (prm.value or [])):
-                return SetParametersResult(successful=False, reason="reset_seed: expected integers >= 0")
+                    return self._refuse_param("reset_context: NaN/inf")
+            if prm.name == "reset_seed":
+                if prm.type_ not in (Parameter.Type.NOT_SET, Parameter.Type.INTEGER_ARRAY):
+                    return self._refuse_param(f"reset_seed: expected an integer array, got {prm.type_.name}")
+                if any(int(w) < 0 for w in (prm.value or [])):
+                    return self._refuse_param("reset_seed: expected integers >= 0")
         return SetParametersResult(successful=True)
+
+    def _refuse_param(self, reason: str) -> SetParametersResult:
+        self.refused.add("sim/set_parameters")
+        self.warn(f"{reason}; parameter not set")
+        return SetParametersResult(successful=False, reason=reason)
 
     def _new_episode(self, context, rng=None) -> None:
         self.sim.reset(context=context, rng=self.rng if rng is None else rng)  # ValueError on a bad context
@@ -203,15 +229,17 @@ class SimNode(Node):
 
     def on_reset(self, request, response):
         ctx = common.list_param(self, "reset_context")
-        context = np.asarray(ctx, dtype=float) if ctx else None
-        words = [int(w) for w in common.list_param(self, "reset_seed")]
-        rng = np.random.default_rng(words) if words else None
         was = (self.episode, self.sim.step_index, self.episode_return, self.active)
         try:
+            # (_check_params keeps both numeric; a value given at startup was never checked.)
+            context = np.asarray(ctx, dtype=float) if ctx else None
+            words = [int(w) for w in common.list_param(self, "reset_seed")]
+            rng = np.random.default_rng(words) if words else None
             self._new_episode(context, rng)
-        except ValueError as err:
+        except (ValueError, TypeError) as err:
             response.success = False
             response.message = f"sim/reset: rejected reset_context {ctx}: {err}; episode not reset"
+            self.refused.add("sim/reset")
             self.warn("sim/reset", response.message)
             return response
         if was[3]:
@@ -232,11 +260,13 @@ class SimNode(Node):
         if not self.paused or not self.active:
             response.success = False
             response.message = "sim/step: only while paused during an episode; nothing done"
+            self.refused.add("sim/step")
             return response
         if self.lockstep:
             if self.held is None:
                 response.success = False
                 response.message = "sim/step: no command for the current state yet; nothing done"
+                self.refused.add("sim/step")
                 return response
             tau, self.held = self.held, None
         else:
@@ -254,11 +284,13 @@ class SimNode(Node):
         try:
             c = convert.read_joint_state(msg, "joint_commands", self.names, fields=("effort",), action=action)
         except convert.Rejected as err:
+            self.refused.add("joint_commands")
             self.warn(str(err))
             return
         t_k = self.sim.step_index * self.dt_ns
         if c.episode != self.episode or not self.active:
             # Answers to an earlier episode arrive after a reset: expected, not worth a line each.
+            self.refused.add("joint_commands")
             self.warn("joint_commands_episode", f"joint_commands: answer for episode {c.episode} while "
                       f"episode {self.episode} is {'running' if self.active else 'over'}; {action}")
             return
@@ -266,6 +298,7 @@ class SimNode(Node):
             if c.stamp_ns == t_k - self.dt_ns and self.sim.step_index > 0:
                 return  # a duplicate answer to a resent state that was already stepped
             if c.stamp_ns != t_k:
+                self.refused.add("joint_commands")
                 self.warn("joint_commands_stamp", f"joint_commands: stamp {c.stamp_ns} ns does not answer "
                           f"the current state at {t_k} ns (episode {self.episode}); {action}")
                 return
@@ -277,6 +310,7 @@ class SimNode(Node):
             try:
                 self.cmd_order.check(c.episode, c.stamp_ns, "joint_commands", action, allow_equal=True)
             except convert.Rejected as err:
+                self.refused.add("joint_commands")
                 self.warn(str(err))
                 return
             self.cmd_tau, self.cmd_answers_ns = c.effort, c.stamp_ns
@@ -286,9 +320,11 @@ class SimNode(Node):
         try:
             tau = convert.read_effort_array(msg, "effort_controller/commands", self.names, action)
         except convert.Rejected as err:
+            self.refused.add("effort_controller/commands")
             self.warn(str(err))
             return
         if self.lockstep:
+            self.refused.add("effort_controller/commands")
             self.warn("effort_lockstep", "effort_controller/commands: carries no stamp, so it cannot "
                       "answer a state in lockstep; use joint_commands or mode:=realtime; command ignored")
             return
@@ -324,6 +360,7 @@ class SimNode(Node):
 
     def _refuse_goal(self, line: str) -> None:
         self.stats["goals_refused"] += 1
+        self.refused.add("task/goal")
         self.warn(line)
 
     # ---- stepping ------------------------------------------------------------------------
