@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
@@ -51,10 +52,14 @@ class Refusals(dict):
         self[name] = self.get(name, 0) + 1
 
 
-def stats_service(node: Node, snapshot) -> None:
+def stats_service(node: Node, snapshot, rate_of: str | None = None, health=None) -> None:
     """``~/stats`` (std_srvs/Trigger, private to the node): ``response.message`` is
     ``json.dumps(snapshot())``, the node's counters (refusals per endpoint) and the state that a
-    refused message must leave as it was. Read-only; the fuzz test and the soak bench poll it."""
+    refused message must leave as it was. Read-only; the fuzz test and the soak bench poll it.
+
+    The same snapshot goes to ``/diagnostics`` at 1 Hz (``Diagnostics``): ``rate_of`` names the
+    counter whose rate is reported (a dotted key of the snapshot), ``health() -> text`` or None
+    adds a node-specific warning (a sim in safe hold)."""
 
     def _answer(request, response):
         # A diagnostics read must never stop the node it reads: an error is the answer.
@@ -67,6 +72,76 @@ def stats_service(node: Node, snapshot) -> None:
         return response
 
     node.create_service(Trigger, "~/stats", _answer)
+    node._trpl_diagnostics = Diagnostics(node, snapshot, rate_of, health)
+
+
+def _flatten(prefix: str, value, out: dict) -> None:
+    if isinstance(value, dict):
+        for key in sorted(value, key=str):
+            _flatten(f"{prefix}.{key}" if prefix else str(key), value[key], out)
+    elif isinstance(value, (list, tuple)):
+        if len(value) <= 16 and all(isinstance(v, (int, float, bool, str)) or v is None for v in value):
+            out[prefix] = json.dumps(list(value))
+    elif isinstance(value, float):
+        out[prefix] = repr(value)
+    else:
+        out[prefix] = str(value)
+
+
+class Diagnostics:
+    """``/diagnostics`` (diagnostic_msgs/msg/DiagnosticArray, the ROS convention) once a second:
+    one DiagnosticStatus named after the node, its snapshot flattened into key/values (arrays
+    longer than 16 left out), ``rate_hz`` of the ``rate_of`` counter, and a level: WARN while
+    messages are being refused (the endpoints and counts of the last second in the message) or
+    when ``health`` says so, else OK."""
+
+    PERIOD_S = 1.0
+
+    def __init__(self, node: Node, snapshot, rate_of: str | None, health):
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        self._types = (DiagnosticArray, DiagnosticStatus, KeyValue)
+        self.node, self.snapshot, self.rate_of, self.health = node, snapshot, rate_of, health
+        self.pub = publisher(node, "diagnostics", "/diagnostics")
+        self.last_refused: dict = {}
+        self.last_count: float | None = None
+        self.last_t = time.monotonic()
+        node.create_timer(self.PERIOD_S, self.publish)
+
+    def status(self):
+        DiagnosticArray, DiagnosticStatus, KeyValue = self._types
+        snap = self.snapshot()
+        values: dict[str, str] = {}
+        _flatten("", snap, values)
+        now = time.monotonic()
+        if self.rate_of is not None:
+            count = snap
+            for key in self.rate_of.split("."):
+                count = count[key]
+            if self.last_count is not None and now > self.last_t:
+                values["rate_hz"] = f"{(float(count) - self.last_count) / (now - self.last_t):.3f}"
+            self.last_count = float(count)
+        self.last_t = now
+        refused = dict(snap.get("refused", {}))
+        new = {k: v - self.last_refused.get(k, 0) for k, v in refused.items() if v > self.last_refused.get(k, 0)}
+        self.last_refused = refused
+        level, text = DiagnosticStatus.OK, "ok"
+        said = self.health() if self.health is not None else None
+        if said:
+            level, text = DiagnosticStatus.WARN, said
+        if new:
+            level = max(level, DiagnosticStatus.WARN)
+            text = (f"refused in the last {self.PERIOD_S:g} s: {json.dumps(new)}" if text == "ok"
+                    else f"{text}; refused {json.dumps(new)}")
+        return DiagnosticStatus(level=level, name=self.node.get_fully_qualified_name(), message=text,
+                                hardware_id="trpl_ros",
+                                values=[KeyValue(key=k, value=v) for k, v in sorted(values.items())])
+
+    def publish(self) -> None:
+        DiagnosticArray = self._types[0]
+        msg = DiagnosticArray(status=[self.status()])
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        self.pub.publish(msg)
 
 
 def params(node: Node, defaults: dict) -> dict:

@@ -76,7 +76,7 @@ class ControllerNode(Node):
         self.pub_err = common.publisher(self, "controller/tracking_error")
         common.subscription(self, "joint_states", self.on_state)
         common.subscription(self, "planner/joint_trajectory", self.on_trajectory)
-        common.stats_service(self, self.snapshot)
+        common.stats_service(self, self.snapshot, rate_of="answered")
 
     def close(self) -> None:
         print(f"controller_node stats: {json.dumps({'answered': self.answered, 'refused': self.refused})}",

@@ -167,7 +167,7 @@ class LearnerNode(Node):
             self.create_timer(0.01, self._local_iteration)
         if t.iteration >= t.cfg.trainer.iterations:
             self.create_timer(0.01, self._finish)
-        common.stats_service(self, self.snapshot)
+        common.stats_service(self, self.snapshot, rate_of="state.iteration")
 
     def _keep_ledger_in_checkpoints(self, resumed_from: str) -> None:
         """Topic mode: every checkpoint also holds the ledger (metadata ``ledger``: next sequence,

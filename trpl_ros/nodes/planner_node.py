@@ -115,7 +115,7 @@ class PlannerNode(Node):
             except CheckpointError as err:
                 raise ValueError(f"policy_checkpoint: {err}") from None
         self.create_timer(0.2, self._maybe_start)
-        common.stats_service(self, self.snapshot)
+        common.stats_service(self, self.snapshot, rate_of="state.index")
 
     def snapshot(self) -> dict:
         return {"policy_counts": self.policy_counts, "refused": self.refused, "state": {

@@ -149,7 +149,8 @@ class SimNode(Node):
         common.service(self, "sim/pause", self.on_pause)
         common.service(self, "sim/step", self.on_step)
         self.add_on_set_parameters_callback(self._check_params)
-        common.stats_service(self, self.snapshot)
+        common.stats_service(self, self.snapshot, rate_of="steps",
+                             health=lambda: "watchdog: safe hold (no fresh joint_commands)" if self.stale else None)
 
         if self.lockstep:
             period = max(0.05, self.p["resend_after_s"] / 2)
@@ -176,6 +177,7 @@ class SimNode(Node):
         return {**self.stats, "refused": self.refused, "state": {
             "episode": self.episode, "step": self.sim.step_index, "active": self.active, "paused": self.paused,
             "held": self.held is not None, "awaiting_goal": self.awaiting_goal, "return": self.episode_return,
+            "mode": self.p["mode"], "watchdog": "safe hold" if self.stale else "ok", "missed_cycles": self.rt_missed,
             "q": q.tolist(), "qd": qd.tolist(),
             # (before the first sim/reset the sim has no goal schedule, so no observation)
             "observation": np.asarray(self.sim.observation()).tolist() if self.episode >= 0 else None}}
