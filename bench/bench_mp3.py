@@ -43,7 +43,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from trpl_ros.cli.mp3_wiring import build_trainer, resume_trainer  # noqa: E402
+from trpl_ros.sim.mp3_wiring import build_trainer, resume_trainer  # noqa: E402
 from trpl_ros.learning.config import apply_overrides  # noqa: E402
 from trpl_ros.learning.config import load_config  # noqa: E402
 from trpl_ros.learning.mp3_config import load_mp3_config  # noqa: E402
@@ -295,7 +295,7 @@ def switch_eval(path: Path, episodes: int, tasks: list[str] | None = None) -> di
     ``reach_sparse``: the same skill scored by another reward); the ratio is then of the last."""
     import dataclasses
 
-    from trpl_ros.cli.mp3_wiring import evaluate_skill, experiment_config
+    from trpl_ros.sim.mp3_wiring import evaluate_skill, experiment_config
     from trpl_ros.learning.checkpoint import load_checkpoint
     from trpl_ros.learning.mp3_skill import skill_from_parts
 

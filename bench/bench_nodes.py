@@ -148,7 +148,7 @@ def realtime_figure(tmp: Path) -> dict:
 def planner_figure(tmp: Path) -> dict:
     import torch
 
-    from trpl_ros.cli.mp3_wiring import rollout_config
+    from trpl_ros.sim.mp3_wiring import rollout_config
     from trpl_ros.learning.algorithms.mp3 import SegmentSampler
     from trpl_ros.learning.mp3_config import load_mp3_config
     from trpl_ros.learning.mp3_skill import load_skill

@@ -92,7 +92,7 @@ def _run(kind: str, name: str, env_id: str, seed: int, budget: int, eval_episode
 
 def _run_weights(name: str, seed: int, budget: int, overrides: list[str]):
     """One MP3-BB reach run; (initial eval success, [(env steps, eval success)], wall s, steps)."""
-    from trpl_ros.cli.mp3_wiring import build_trainer
+    from trpl_ros.sim.mp3_wiring import build_trainer
     from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config, read_experiment_yaml
     from trpl_ros.learning.mp3_vlearn import load_mp3_vlearn_config
 

@@ -30,7 +30,7 @@ def _png_size(path):
 
 
 def _in_process_episode(checkpoint, seed):
-    from trpl_ros.cli.mp3_wiring import record_episodes
+    from trpl_ros.sim.mp3_wiring import record_episodes
     from trpl_ros.learning.mp3_skill import load_skill
     from trpl_ros.sim.rollout import RolloutConfig
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import torch
 
-from trpl_ros.cli.mp3_wiring import make_rollouts
+from trpl_ros.sim.mp3_wiring import make_rollouts
 from trpl_ros.learning.algorithms import policy_update
 from trpl_ros.learning.algorithms.update import explained_variance
 from trpl_ros.learning.mp3_config import load_mp3_config

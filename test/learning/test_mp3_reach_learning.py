@@ -6,7 +6,7 @@ so no evaluation episode can succeed (success needs <= 2 cm). Measured on the sa
 evaluation contexts, the trained policy must solve at least 3 of them (it solves 4 at this seed).
 """
 
-from trpl_ros.cli.mp3_wiring import build_trainer
+from trpl_ros.sim.mp3_wiring import build_trainer
 from trpl_ros.learning.mp3_config import load_mp3_config
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from trpl_ros.cli.mp3_wiring import build_trainer, make_rollouts, record_episodes, rollout_config
+from trpl_ros.sim.mp3_wiring import build_trainer, make_rollouts, record_episodes, rollout_config
 from trpl_ros.learning import projections
 from trpl_ros.learning.algorithms import policy_update
 from trpl_ros.learning.checkpoint import CheckpointError

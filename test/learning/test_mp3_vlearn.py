@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from trpl_ros.cli.mp3_wiring import make_rollouts
+from trpl_ros.sim.mp3_wiring import make_rollouts
 from trpl_ros.learning.config import ConfigError
 from trpl_ros.learning.mp3_skill import load_skill
 from trpl_ros.learning.mp3_vlearn import MP3VlearnTrainer, load_mp3_vlearn_config, segment_transitions

@@ -38,7 +38,7 @@ def make_checkpoint(path, repo_root, task: str = "box_pushing_dense", horizon: i
     """Save an untrained MP3 box-pushing policy (the dense experiment on ``task``, seed 3) to
     ``path``; returns its experiment config (what the in-process reference rolls out with).
     ``samples_per_iteration`` must be a multiple of the segments per episode (ceil(horizon / 25))."""
-    from trpl_ros.cli.mp3_wiring import rollout_config
+    from trpl_ros.sim.mp3_wiring import rollout_config
     from trpl_ros.learning.mp3_config import load_mp3_config
     from trpl_ros.learning.mp3_trainer import MP3Trainer
     from trpl_ros.sim.rollout import RolloutPool

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from nodes_stack import make_checkpoint, node_cmd, wait_ready
-from trpl_ros.cli.mp3_wiring import rollout_config
+from trpl_ros.sim.mp3_wiring import rollout_config
 from trpl_ros.learning.algorithms.mp3 import SegmentSampler
 from trpl_ros.learning.mp3_skill import load_skill
 from trpl_ros.nodes.episode_record import decode_episode

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from trpl_ros.cli.mp3_wiring import rollout_config
+from trpl_ros.sim.mp3_wiring import rollout_config
 from trpl_ros.learning.algorithms.mp3 import mp3_batch
 from trpl_ros.learning.mp3_config import load_mp3_config
 from trpl_ros.learning.mp3_trainer import MP3Trainer

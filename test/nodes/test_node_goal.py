@@ -17,7 +17,7 @@ import torch
 from std_srvs.srv import SetBool, Trigger
 
 from nodes_stack import make_checkpoint, node_cmd, wait_ready
-from trpl_ros.cli.mp3_wiring import rollout_config
+from trpl_ros.sim.mp3_wiring import rollout_config
 from trpl_ros.control import PDGravityController
 from trpl_ros.learning.algorithms.mp3 import SegmentSampler
 from trpl_ros.learning.mp3_skill import load_skill

@@ -8,7 +8,7 @@ import torch
 from std_msgs.msg import UInt8MultiArray
 
 from nodes_stack import node_cmd, wait_ready
-from trpl_ros.cli.mp3_wiring import build_trainer
+from trpl_ros.sim.mp3_wiring import build_trainer
 from trpl_ros.learning.checkpoint import load_checkpoint
 from trpl_ros.learning.mp3_config import load_mp3_config
 from trpl_ros.learning.mp3_skill import load_skill

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from nodes_stack import node_cmd, wait_ready
-from trpl_ros.cli.mp3_wiring import rollout_config
+from trpl_ros.sim.mp3_wiring import rollout_config
 from trpl_ros.learning.algorithms.mp3 import SegmentSampler
 from trpl_ros.learning.mp3_config import load_mp3_config
 from trpl_ros.learning.mp3_skill import load_skill

@@ -262,7 +262,7 @@ def experiment_overrides(demo: DemoConfig, iterations: int | None, out_dir: Path
 
 def train_in_process(experiment: Path, overrides: list[str]) -> tuple[Path, list[dict]]:
     """Train with ``MP3Trainer`` here; returns (run folder, metric rows)."""
-    from trpl_ros.cli.mp3_wiring import build_trainer
+    from trpl_ros.sim.mp3_wiring import build_trainer
     from trpl_ros.learning.config import to_dict
     from trpl_ros.learning.mp3_config import load_mp3_config
 

@@ -52,8 +52,8 @@ def checkpoint_kind(meta: dict[str, Any]) -> str:
 
 
 def _evaluate_mp3(path: Path, tensors, meta, episodes: Optional[int], seed: Optional[int]) -> tuple[int, int, dict]:
-    from trpl_ros.cli.mp3_wiring import evaluate_skill
-    from trpl_ros.cli.mp3_wiring import experiment_config
+    from trpl_ros.sim.mp3_wiring import evaluate_skill
+    from trpl_ros.sim.mp3_wiring import experiment_config
     from trpl_ros.learning.mp3_skill import skill_from_parts
 
     cfg = experiment_config(meta["config"])

@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=1, help="episodes to run; the first is plotted")
     args = ap.parse_args(argv)
 
-    from trpl_ros.cli.mp3_wiring import record_episodes
+    from trpl_ros.sim.mp3_wiring import record_episodes
     from trpl_ros.learning.checkpoint import CheckpointError
     from trpl_ros.learning.mp3_metrics import jerk_rms
     from trpl_ros.learning.mp3_skill import load_skill

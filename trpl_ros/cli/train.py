@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
             ensure_registered(str(saved.get("env", {}).get("id", "")))
             trainer_cls = VlearnTrainer if is_vlearn_config(saved) else Trainer
             if is_mp3_data(saved) or is_mp3_vlearn_data(saved):  # wired to the simulation there
-                trainer = importlib.import_module("trpl_ros.cli.mp3_wiring").resume_trainer(args.resume, edit)
+                trainer = importlib.import_module("trpl_ros.sim.mp3_wiring").resume_trainer(args.resume, edit)
             else:
                 trainer = trainer_cls.from_checkpoint(args.resume, config_edit=edit)
         else:
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
             episodic = is_mp3_data(data) or is_mp3_vlearn_data(data)
             if episodic:  # algorithm.name: mp3 | mp3_vlearn
                 load = load_mp3_config if is_mp3_data(data) else load_mp3_vlearn_config
-                trainer = importlib.import_module("trpl_ros.cli.mp3_wiring").build_trainer(
+                trainer = importlib.import_module("trpl_ros.sim.mp3_wiring").build_trainer(
                     load(args.config, overrides))
             elif is_vlearn_config(data):  # algorithm.name: vlearn
                 cfg, trainer_cls = load_vlearn_config(args.config, overrides), VlearnTrainer

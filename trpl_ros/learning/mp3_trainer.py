@@ -9,7 +9,7 @@ with an *episode source* instead of a Gymnasium vector env: any object with
   ``energy``, ``final_position_error_m``, ``final_rotation_error_rad``, ``lengths``;
 
 which is ``trpl_ros.sim.rollout.RolloutPool``. ``learning`` does not import ``sim``: the caller
-passes ``make_rollouts(cfg)`` (``trpl_ros.cli.mp3_wiring.make_rollouts`` in the CLI); the
+passes ``make_rollouts(cfg)`` (``trpl_ros.sim.mp3_wiring.make_rollouts`` in the CLI); the
 learner node can pass episodes arriving over ROS the same way.
 
 Reproducibility: iteration i runs its episodes with the rollout seed derived from (seed, i);

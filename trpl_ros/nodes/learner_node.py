@@ -4,7 +4,7 @@
 Two sources of episodes (parameter ``rollouts``):
 
 - ``local`` (the fast path): the MP3 trainer of the learning core collects with its own
-  in-process / worker-pool rollouts (``trpl_ros.cli.mp3_wiring.build_trainer``, exactly what
+  in-process / worker-pool rollouts (``trpl_ros.sim.mp3_wiring.build_trainer``, exactly what
   ``train --config`` runs), one iteration per timer tick.
 - ``topic`` (on-policy over ROS): episode records arrive on ``learner/episodes`` from any number
   of planner stacks. ``EpisodeLedger`` accounts for every record by (source, sequence): accepted
@@ -108,7 +108,7 @@ def build(params: dict) -> tuple[MP3Trainer | MP3VlearnTrainer, str]:
             resume = str(latest) if latest.is_file() else ""
         edit = lambda data: apply_overrides(data, overrides)  # noqa: E731  (as train --resume --set)
         if params["rollouts"] == "local":
-            from trpl_ros.cli import mp3_wiring
+            from trpl_ros.sim import mp3_wiring
 
             if resume:
                 return mp3_wiring.resume_trainer(resume, edit), f"resumed from {resume}"

@@ -1,5 +1,6 @@
 """Wires MP3 training to the simulation: the rollout pool, an executed-episode recorder, the
-``train`` CLI's MP3 branch and the ``evaluate`` CLI's evaluation of a saved skill.
+trainer on simulated episodes (``train``, ``learner_node`` with local rollouts, the bench) and the
+evaluation of a saved skill (``evaluate``). Library code, below the CLI and the nodes that use it.
 
 ``record_episodes`` runs the contract's control loop step by step (``PandaSim.step``) and keeps
 what the batched pool does not return: executed and desired joint trajectories and torques,
