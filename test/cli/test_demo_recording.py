@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from trpl_ros.cli.recording import assemble_trace, write_bag
+from trpl_ros.nodes.task_codec import REWARD
 
 DT_NS = 10_000_000
 
@@ -16,8 +17,9 @@ def _tables(steps, rng, last_flags=(1.0, 0.0, 1.0, 0.0)):
     states = {k: (rng.normal(size=7), rng.normal(size=7)) for k in range(steps)}
     commands = {k: rng.normal(size=7) for k in range(steps)}
     desired = {k: (rng.normal(size=7), rng.normal(size=7)) for k in range(steps)}
-    rewards = {k: np.array([k, rng.normal(), 0.0, 0.0, 0.0, 0.0]) for k in range(steps)}
-    rewards[steps - 1][2:6] = last_flags
+    packed = {k: np.array([k, rng.normal(), 0.0, 0.0, 0.0, 0.0]) for k in range(steps)}
+    packed[steps - 1][2:6] = last_flags
+    rewards = {k: REWARD.unpack(data, "") for k, data in packed.items()}  # as the demo's recorder decodes them
     obs = {k: (rng.normal(size=21), np.array([0.5, 0.1, 0.3])) for k in range(steps)}
     times = np.arange(steps + 1, dtype=np.int64) * DT_NS
     segments = [(times, rng.normal(size=(steps + 1, 7)), rng.normal(size=(steps + 1, 7)))]
@@ -31,7 +33,7 @@ def test_assemble_trace_keeps_every_step_in_order_and_reads_the_final_flags():
     assert tr.steps == 6 and tr.index == 3 and tr.success and not tr.diverged
     np.testing.assert_array_equal(tr.q[4], states[4][0])
     np.testing.assert_array_equal(tr.tau[5], commands[5])
-    np.testing.assert_array_equal(tr.rewards, [rewards[k][1] for k in range(6)])
+    np.testing.assert_array_equal(tr.rewards, [rewards[k].reward for k in range(6)])
     np.testing.assert_array_equal(tr.times_ns, np.arange(6) * DT_NS)
 
 

@@ -24,6 +24,7 @@ from trpl_ros.learning.mp3_skill import load_skill
 from trpl_ros.nodes import convert
 from trpl_ros.nodes.contract import endpoint
 from trpl_ros.nodes.episode_record import decode_episode
+from trpl_ros.nodes.task_codec import OBSERVATION, REWARD
 from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
 from trpl_ros.robot import WORLD_FRAME
 from trpl_ros.sim.simulator import PandaSim
@@ -45,10 +46,9 @@ def observed_goals(messages, episode):
     """{k: (goal position [3], goal quaternion [4])} of the recorded task/observation of ``episode``."""
     out = {}
     for m in messages:
-        ep, k, data = convert.read_tagged_array(m, "task/observation", "", min_size=2)
+        ep, obs = OBSERVATION.decode(m, "")
         if ep == episode:
-            obs = data[2:2 + int(data[1])]
-            out[k] = (obs[GOAL], obs[GOAL_Q])
+            out[obs.step] = (obs.observation[GOAL], obs.observation[GOAL_Q])
     return out
 
 
@@ -167,8 +167,7 @@ def test_bad_goals_are_refused_counted_and_change_nothing(spawn, python, probe):
     p.spin_for(0.3)
 
     p.call("sim/pause", SetBool.Request(data=False))
-    assert p.spin_until(lambda: any(convert.read_tagged_array(m, "task/reward", "", min_size=6)[2][3]
-                                    for m in rewards), 30.0), sim.log()
+    assert p.spin_until(lambda: any(REWARD.decode(m, "")[1].truncated for m in rewards), 30.0), sim.log()
     goals = observed_goals(observations, episode)
     assert sorted(goals) == list(range(horizon))
     first = goals[0]
@@ -203,12 +202,11 @@ def test_await_goal_holds_step_0_until_a_goal_is_applied_and_times_out_with_one_
     dt_ns = make_task(TASK).control_dt_ns
 
     def steps_seen(episode):
-        return [k for m in observations
-                for ep, k, _ in [convert.read_tagged_array(m, "task/observation", "", min_size=2)] if ep == episode]
+        return [obs.step for m in observations for ep, obs in [OBSERVATION.decode(m, "")] if ep == episode]
 
     def ended(episode):
-        return any(ep == episode and (data[3] or data[4])
-                   for m in rewards for ep, _, data in [convert.read_tagged_array(m, "task/reward", "", min_size=6)])
+        return any(ep == episode and (reward.truncated or reward.success)
+                   for m in rewards for ep, reward in [REWARD.decode(m, "")])
 
     first = convert.parse_episode(p.call("sim/reset", Trigger.Request()).message, "sim/reset", "")
     p.spin_for(1.0)  # the controller answers at once; the sim holds that answer

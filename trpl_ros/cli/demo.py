@@ -441,6 +441,7 @@ class TopicRecorder:
     def _on(self, ns: str, topic: str, msg) -> None:
         from trpl_ros.nodes import convert
         from trpl_ros.nodes.episode_record import decode_episode
+        from trpl_ros.nodes.task_codec import OBSERVATION, REWARD
 
         d = self.data.get(ns)
         try:
@@ -451,13 +452,12 @@ class TopicRecorder:
             elif topic == "joint_commands":
                 c = convert.read_joint_state(msg, topic, self.names, fields=("effort",), action="not recorded")
                 d["commands"].setdefault(c.episode, {}).setdefault(c.stamp_ns, c.effort)
-            elif topic in ("task/observation", "task/reward"):
-                episode, k, data = convert.read_tagged_array(msg, topic, "not recorded", min_size=2)
-                if topic == "task/observation":
-                    n = int(data[1])
-                    d["obs"].setdefault(episode, {}).setdefault(k, (data[2:2 + n].copy(), data[2 + n:].copy()))
-                else:
-                    d["rewards"].setdefault(episode, {}).setdefault(k, data.copy())
+            elif topic == "task/observation":
+                episode, obs = OBSERVATION.decode(msg, "not recorded")
+                d["obs"].setdefault(episode, {}).setdefault(obs.step, (obs.observation, obs.context))
+            elif topic == "task/reward":
+                episode, reward = REWARD.decode(msg, "not recorded")
+                d["rewards"].setdefault(episode, {}).setdefault(reward.step, reward)
             elif topic == "planner/joint_trajectory":
                 seg = convert.read_trajectory(msg, topic, self.names)
                 d["segments"].setdefault(seg.episode, []).append(seg)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from trpl_ros.nodes.task_codec import OBSERVATION, REWARD, StepReward, TaskObservation
 from trpl_ros.robot import JOINT_NAMES
 
 BAG_STORAGE = "mcap"
@@ -113,8 +114,7 @@ def assemble_trace(source: str, index: int, control_dt_ns: int, states: dict, co
     states : {k: (q [7], qd [7])}
     commands : {k: tau [7]}
     desired : {k: (q_des [7], qd_des [7])}
-    rewards : {k: data [>= 6]}, the task/reward layout [k, reward, terminated, truncated,
-        success, diverged, ...].
+    rewards : {k: trpl_ros.nodes.task_codec.StepReward}, the decoded task/reward of step k.
     observations : {k: (full [obs_dim], context [context_obs_dim])}
     segments : list of (times_ns [n], positions [n, 7], velocities [n, 7]), in order.
     steps : int
@@ -130,17 +130,17 @@ def assemble_trace(source: str, index: int, control_dt_ns: int, states: dict, co
     de = _rows(desired, steps, "controller/desired_state")
     ob = _rows(observations, steps, "task/observation")
     rw = _rows(rewards, steps, "task/reward")
-    last = np.asarray(rw[-1], dtype=float)
-    if not (last[2] or last[3] or last[5]):
-        raise ValueError(f"task/reward: step {steps - 1} does not end the episode (flags {last[2:6].tolist()})")
+    last = rw[-1]
+    if not last.ends_episode:
+        raise ValueError(f"task/reward: step {steps - 1} does not end the episode ({last})")
     return EpisodeTrace(
         source=source, index=int(index), control_dt_ns=int(control_dt_ns),
         q=np.array([s[0] for s in st]), qd=np.array([s[1] for s in st]),
         tau=np.array(_rows(commands, steps, "joint_commands"), dtype=float),
         q_des=np.array([d[0] for d in de]), qd_des=np.array([d[1] for d in de]),
-        rewards=np.array([r[1] for r in rw], dtype=float),
+        rewards=np.array([r.reward for r in rw], dtype=float),
         observations=np.array([o[0] for o in ob]), context=np.asarray(ob[0][1], dtype=float),
-        segments=tuple(segments), success=bool(last[4]), diverged=bool(last[5]),
+        segments=tuple(segments), success=bool(last.success), diverged=bool(last.diverged),
         episode_return=float(episode_return),
     )
 
@@ -207,7 +207,7 @@ def trace_messages(trace: EpisodeTrace, sim_episode: int, rod_tip=None, goal=Non
         t = k * dt
         label = f"{frame}/step:{k}"
         prev_tau = trace.tau[k - 1] if k else np.zeros(7)
-        obs = np.concatenate([[k, trace.observations.shape[1]], trace.observations[k], trace.context])
+        obs = OBSERVATION.pack(TaskObservation(k, trace.observations[k], trace.context))
         out.append(("task/observation", "std_msgs/msg/Float64MultiArray", t, _tagged(types, label, obs)))
         out.append(("joint_states", "sensor_msgs/msg/JointState", t,
                     _joint_state(types, t, frame, trace.q[k], trace.qd[k], prev_tau)))
@@ -224,8 +224,8 @@ def trace_messages(trace: EpisodeTrace, sim_episode: int, rod_tip=None, goal=Non
         if goal is not None:
             out.append(("demo/goal", "geometry_msgs/msg/PointStamped", t, _point(types, t, "world", goal[k])))
         last = k == trace.steps - 1
-        flags = [k, trace.rewards[k], float(last and not trace.diverged), 0.0,
-                 float(last and trace.success), float(last and trace.diverged)]
+        flags = REWARD.pack(StepReward(k, trace.rewards[k], last and not trace.diverged, False,
+                                       last and trace.success, last and trace.diverged))
         out.append(("task/reward", "std_msgs/msg/Float64MultiArray", t + dt,
                     _tagged(types, label, flags)))
     if rod_tip is not None and len(rod_tip) > trace.steps:

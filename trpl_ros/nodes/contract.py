@@ -61,6 +61,9 @@ class Endpoint:
     """Nodes that subscribe (clients of a service)."""
     summary: str = field(default="", compare=False)
     """The schema file's leading comment, one paragraph."""
+    layout: tuple = field(default=(), compare=False, hash=False)
+    """For an array-packed topic, its values in order: one mapping per field
+    (``trpl_ros.nodes.task_codec`` packs and unpacks by it)."""
 
     def msg_class(self):
         """The Python message (or service) class named by ``type`` ("pkg/msg/Name")."""
@@ -102,6 +105,7 @@ def _parse(path: Path) -> Endpoint:
         publishers=tuple(raw.get("publishers", raw.get("servers", ())) or ()),
         subscribers=tuple(raw.get("subscribers", raw.get("clients", ())) or ()),
         summary=_leading_comment(text),
+        layout=tuple(dict(entry) for entry in raw.get("layout", ()) or ()),
     )
 
 

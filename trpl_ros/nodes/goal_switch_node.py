@@ -26,6 +26,7 @@ from rcl_interfaces.srv import GetParameters
 from rclpy.node import Node
 
 from trpl_ros.nodes import common, convert
+from trpl_ros.nodes.task_codec import OBSERVATION
 from trpl_ros.robot import WORLD_FRAME
 from trpl_ros.sim.tasks import make_task
 
@@ -66,8 +67,8 @@ class GoalSwitchNode(Node):
 
     def on_obs(self, msg) -> None:
         try:
-            episode, k, data = convert.read_tagged_array(msg, "task/observation", "observation ignored", min_size=2)
-            obs = data[2:2 + int(data[1])]
+            episode, observation = OBSERVATION.decode(msg, "observation ignored")
+            k, obs = observation.step, observation.observation
             if obs.size < _GOAL_Q.stop:
                 raise convert.Rejected(f"task/observation: expected a box-pushing observation (>= {_GOAL_Q.stop} "
                                        f"values), got {obs.size}; observation ignored")

@@ -6,8 +6,11 @@ only k = 0 for MP3-BB) it takes the observation at t_k (context observation for 
 draws weights with the learning core's ``SegmentSampler`` (mean weights when
 ``deterministic``), plans with ``plan_segment`` from the last desired state (or the measured
 one) and publishes the segment on ``planner/joint_trajectory``. Rewards are summed per segment
-with the same numpy reduction the rollout workers use; at the episode's end one record goes to
-``learner/episodes`` (safetensors bytes, msg_schemas/learner_episodes.yaml).
+by the function the rollout workers use (``sim.returns.segment_returns``); at the episode's end
+one record goes to ``learner/episodes`` (safetensors bytes, msg_schemas/learner_episodes.yaml).
+A segment the controller could not execute (non-finite knots, e.g. from overflowing weights) is
+not published: the episode ends there, diverged, and the segment returns the task's
+``diverged_reward``, exactly as an aborted segment in the workers.
 
 The policy comes from ``policy_checkpoint`` (a checkpoint path) or, when that is empty, from
 ``learner/policy``; a new policy is swapped in between episodes, never during one. With a policy
@@ -44,7 +47,9 @@ from trpl_ros.learning.mp3_skill import load_skill
 from trpl_ros.nodes import common, convert, policy_auth
 from trpl_ros.nodes.contract import joint_names
 from trpl_ros.nodes.episode_record import encode_episode
+from trpl_ros.nodes.task_codec import OBSERVATION, REWARD
 from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
+from trpl_ros.sim.returns import segment_returns
 from trpl_ros.sim.tasks import make_task
 
 DEFAULTS = {
@@ -211,7 +216,7 @@ class PlannerNode(Node):
         m = self.skill.meta
         self.ep = {
             "index": self.index, "version": self.version, "obs": {}, "states": {}, "rewards": {},
-            "next_plan": 0, "last_des": None, "starts": [], "done": False,
+            "next_plan": 0, "last_des": None, "starts": [], "done": False, "aborted_at": None,
             "sampler": SegmentSampler(self.skill.policy, m["horizon"], m["replan_every"], m["append_phase"],
                                       None if self.p["deterministic"] else self.generator,
                                       bool(self.p["deterministic"])),
@@ -239,18 +244,14 @@ class PlannerNode(Node):
 
     def on_obs(self, msg) -> None:
         try:
-            episode, k, data = convert.read_tagged_array(msg, "task/observation", "observation ignored", min_size=2)
-            obs_dim = int(data[1])
-            if data.size < 2 + obs_dim or int(data[0]) != k:
-                raise convert.Rejected(f"task/observation: layout [k, obs_dim, obs..., context...] broken "
-                                       f"(size {data.size}); observation ignored")
+            episode, obs = OBSERVATION.decode(msg, "observation ignored")
         except convert.Rejected as err:
             self.warn(str(err))
             return
         if not self.busy or (self.episode is not None and episode != self.episode):
             return
-        self.ep["obs"][k] = (episode, data[2:2 + obs_dim].copy(), data[2 + obs_dim:].copy())
-        self._try_plan(k)
+        self.ep["obs"][obs.step] = (episode, obs.observation, obs.context)
+        self._try_plan(obs.step)
 
     def on_state(self, msg) -> None:
         try:
@@ -282,47 +283,64 @@ class PlannerNode(Node):
         weights = ep["sampler"](x)
         steps = segment_length(k, m["replan_every"], m["horizon"])
         seg = plan_segment(self.skill.mp, weights, k, q_b[None], qd_b[None], self.task, steps)
+        ep["starts"].append(k)
+        try:
+            seg.sampler(0)  # the knots the controller will sample: the workers' check of a segment
+        except (ValueError, FloatingPointError) as error:
+            self.get_logger().error(f"episode {ep['index']} (sim episode {self.episode}): the segment planned at "
+                                    f"step {k} cannot be executed ({error}); not published, the episode ends "
+                                    f"diverged with the task's diverged_reward")
+            ep["aborted_at"] = k
+            self._finish_aborted()
+            return
         self.last_traj = convert.make_trajectory(seg.times_ns, seg.positions[0], seg.velocities[0],
                                                  self.episode, self.names)
         self.pub_traj.publish(self.last_traj)
         self.latency_s.append(time.perf_counter() - t0)
         ep["last_des"] = (seg.positions[0, -1].copy(), seg.velocities[0, -1].copy())
-        ep["starts"].append(k)
         ep["next_plan"] = k + steps
 
     def on_reward(self, msg) -> None:
         try:
-            episode, k, data = convert.read_tagged_array(msg, "task/reward", "reward ignored", min_size=6)
+            episode, reward = REWARD.decode(msg, "reward ignored")
         except convert.Rejected as err:
             self.warn(str(err))
             return
         if not self.busy or episode != self.episode or self.ep["done"]:
             return
-        self.ep["rewards"][k] = data
+        self.ep["rewards"][reward.step] = reward
         self.progress_at = time.monotonic()
-        if any(data[2:4]) or data[5]:
-            self._finish(k)
+        if reward.ends_episode:
+            self._finish(reward.step)
+        elif self.ep["aborted_at"] is not None:
+            self._finish_aborted()
 
-    def _finish(self, last_k: int) -> None:
+    def _finish_aborted(self) -> None:
+        """End an aborted episode once the rewards of the steps before the abort are all in (the
+        sim publishes the reward of step k - 1 after the state of step k)."""
+        k = self.ep["aborted_at"]
+        if all(j in self.ep["rewards"] for j in range(k)):
+            self._finish(k - 1, aborted=True)
+
+    def _finish(self, last_k: int, aborted: bool = False) -> None:
         ep = self.ep
         missing = [k for k in range(last_k + 1) if k not in ep["rewards"]]
         if missing:
             self.get_logger().error(f"episode {self.episode}: rewards of steps {missing[:5]} missing; episode dropped")
         else:
-            rewards = np.array([ep["rewards"][k][1] for k in range(last_k + 1)])
-            bounds = ep["starts"] + [last_k + 1]
-            # The workers' reduction: rewards[start:stop].sum() per segment, segments added in order.
-            seg_returns = np.array([float(rewards[a:min(b, last_k + 1)].sum()) for a, b in zip(bounds[:-1], bounds[1:])])
-            total = 0.0
+            rewards = np.array([ep["rewards"][k].reward for k in range(last_k + 1)], dtype=float)
+            seg_returns = segment_returns(rewards, ep["starts"], aborted, self.task.diverged_reward)
+            total = 0.0  # segments added in order, as the workers add them
             for r in seg_returns:
                 total += r
-            final = ep["rewards"][last_k]
+            final = None if aborted else ep["rewards"][last_k]
             meta = {"source": self.source, "sequence": self.sequence, "policy_version": ep["version"],
                     "episode_index": ep["index"], "episode_return": total, "steps": last_k + 1,
-                    "success": bool(final[4]), "diverged": bool(final[5]),
+                    "success": bool(final is not None and final.success),
+                    "diverged": bool(final is None or final.diverged),
                     "deterministic": bool(self.p["deterministic"]),
-                    "final_position_error_m": float(final[6]) if final.size > 6 else None,
-                    "final_rotation_error_rad": float(final[7]) if final.size > 7 else None}
+                    "final_position_error_m": None if final is None else final.final_position_error_m,
+                    "final_rotation_error_rad": None if final is None else final.final_rotation_error_rad}
             self.pub_rec.publish(UInt8MultiArray(data=encode_episode(ep["sampler"].records, ep["starts"],
                                                                      seg_returns, meta)))
             self.sequence += 1

@@ -50,6 +50,7 @@ from trpl_ros.control import PDGravityController
 from trpl_ros.control.gains import select_gains
 from trpl_ros.nodes import common, convert
 from trpl_ros.nodes.contract import joint_names
+from trpl_ros.nodes.task_codec import OBSERVATION, REWARD, StepReward, TaskObservation
 from trpl_ros.robot import WORLD_FRAME
 from trpl_ros.robot.kinematics import load_pinocchio_model
 from trpl_ros.sim.simulator import PandaSim
@@ -371,11 +372,11 @@ class SimNode(Node):
         info = out.info
         diverged = bool(info.get("diverged", False))
         done = bool(out.terminated or out.truncated or diverged)
-        flags = [k, out.reward, float(out.terminated), float(out.truncated),
-                 float(bool(info.get("success", False))), float(diverged)]
-        if "metrics" in info:  # the episode's last step also carries its final errors
-            flags += [info["metrics"].final_position_error_m, info["metrics"].final_rotation_error_rad]
-        reward_msg = convert.make_tagged_array(f"{convert.episode_tag(self.episode)}/step:{k}", flags)
+        metrics = info.get("metrics")  # the episode's last step also carries its final errors
+        reward_msg = REWARD.encode(self.episode, StepReward(
+            k, out.reward, bool(out.terminated), bool(out.truncated), bool(info.get("success", False)), diverged,
+            None if metrics is None else metrics.final_position_error_m,
+            None if metrics is None else metrics.final_rotation_error_rad))
         if diverged:
             self.stats["diverged"] += 1
             self.get_logger().error(
@@ -403,10 +404,8 @@ class SimNode(Node):
         self.published_wall[k % len(self.published_wall)] = self.published_at
         # Observation and clock after the state, so the controller's answer is on its way while
         # they are built (the planner waits for both observation and state of t_k, in any order).
-        label = f"{convert.episode_tag(self.episode)}/step:{k}"
-        obs = np.asarray(self.sim.observation(), dtype=float).ravel()
-        ctx = np.asarray(self.sim.context_observation(), dtype=float).ravel()
-        self.pub_obs.publish(convert.make_tagged_array(label, np.concatenate([[k, obs.size], obs, ctx])))
+        self.pub_obs.publish(OBSERVATION.encode(self.episode, TaskObservation(
+            k, np.asarray(self.sim.observation(), dtype=float), np.asarray(self.sim.context_observation(), dtype=float))))
         self.pub_clock.publish(Clock(clock=convert.ns_to_stamp(t_ns)))
 
     def _resend(self) -> None:

@@ -24,6 +24,7 @@ import numpy as np
 from trpl_ros.control import PDGravityController, TrajectorySampler
 from trpl_ros.control.trajectory_sampler import sample_many_batched
 from trpl_ros.robot.models import load_models
+from trpl_ros.sim.returns import segment_return
 from trpl_ros.sim.simulator import PandaSim
 from trpl_ros.sim.tasks import make_task
 
@@ -150,9 +151,9 @@ class EpisodeWorker:
                 aborted = True
                 self._errors[slot] = out["errors"][i] = f"{type(error).__name__}: {error}"
             rewards, _ = sim.score(step_start, sim.step_index)
-            segment_return = float(rewards.sum()) + (task.diverged_reward if aborted else 0.0)
-            self._returns[slot] += segment_return
-            out["returns"][i] = segment_return
+            ret = segment_return(rewards, aborted, task.diverged_reward)
+            self._returns[slot] += ret
+            out["returns"][i] = ret
             diverged = sim.diverged or aborted
             out["diverged"][i] = diverged
             done = diverged or sim.done

@@ -1,0 +1,60 @@
+"""The typed codecs of task/observation and task/reward follow their schemas' layout lists."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from trpl_ros.nodes import convert
+from trpl_ros.nodes.contract import endpoint
+from trpl_ros.nodes.task_codec import OBSERVATION, REWARD, ArrayCodec, StepReward, TaskObservation
+
+
+def test_the_packing_order_is_the_schemas():
+    obs = TaskObservation(12, np.array([0.1, 0.2, 0.3]), np.array([4.0, 5.0]))
+    np.testing.assert_array_equal(OBSERVATION.pack(obs), [12, 3, 0.1, 0.2, 0.3, 4.0, 5.0])
+    assert [f["name"] for f in endpoint("task/observation").layout] == ["step", "obs_dim", "observation", "context"]
+    last = StepReward(99, -2.5, False, True, True, False, 0.01, 0.2)
+    np.testing.assert_array_equal(REWARD.pack(last), [99, -2.5, 0, 1, 1, 0, 0.01, 0.2])
+    assert [f["name"] for f in endpoint("task/reward").layout] == [f.name for f in dataclasses.fields(StepReward)]
+
+
+def test_messages_round_trip_bit_for_bit():
+    rng = np.random.default_rng(0)
+    obs = TaskObservation(7, rng.normal(size=28), rng.normal(size=4))
+    episode, back = OBSERVATION.decode(OBSERVATION.encode(3, obs), "ignored")
+    assert episode == 3 and back.step == 7
+    assert back.observation.tobytes() == obs.observation.tobytes() and back.context.tobytes() == obs.context.tobytes()
+    for reward in (StepReward(4, float(rng.normal()), False, False, False, False),
+                   StepReward(59, -1000.0, True, False, False, True, 0.25, 1.5)):
+        msg = REWARD.encode(2, reward)
+        assert msg.layout.dim[0].label == f"episode:2/step:{reward.step}"
+        assert REWARD.decode(msg, "ignored") == (2, reward)
+    assert REWARD.decode(REWARD.encode(0, StepReward(3, 0.0, False, True, False, False)), "")[1].ends_episode
+
+
+def test_malformed_messages_are_rejected_with_what_is_wrong():
+    short = convert.make_tagged_array("episode:1/step:5", [5, 10, 0.0, 1.0])
+    with pytest.raises(convert.Rejected, match=r"task/observation: observation needs 10 values at 2.*; ignored"):
+        OBSERVATION.decode(short, "ignored")
+    mislabelled = convert.make_tagged_array("episode:1/step:6", [5, -1.0, 0, 0, 0, 0])
+    with pytest.raises(convert.Rejected, match="the label says step 6, the values step 5"):
+        REWARD.decode(mislabelled, "ignored")
+    with pytest.raises(convert.Rejected, match="task/reward: 1 values after the last field"):
+        REWARD.unpack([5, -1.0, 0, 0, 0, 0, 0.1, 0.2, 9.0], "ignored")
+
+
+def test_a_record_that_disagrees_with_the_schema_is_refused_at_import():
+    @dataclasses.dataclass(frozen=True)
+    class Swapped:
+        step: int
+        reward: float
+        truncated: bool
+        terminated: bool
+        success: bool
+        diverged: bool
+        final_position_error_m: float | None = None
+        final_rotation_error_rad: float | None = None
+
+    with pytest.raises(RuntimeError, match="make them the same fields in the same order"):
+        ArrayCodec("task/reward", Swapped)

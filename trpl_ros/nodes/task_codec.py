@@ -1,0 +1,172 @@
+"""Typed codecs of the array-packed task topics: ``task/observation`` and ``task/reward``.
+
+Both topics carry a ``std_msgs/Float64MultiArray`` labelled ``episode:<n>/step:<k>`` whose values
+are packed in the order of the ``layout`` list of their schema (``msg_schemas/task_*.yaml``).
+This module reads that list once and packs (sim_node) and unpacks (planner_node,
+goal_switch_node) by field name, so the two ends cannot drift apart; the dataclasses below must
+name the schema's fields (checked at import). Layout entries:
+
+- ``{name, type: int | bool | float}``: one value (bools as 0/1);
+- ``{name, type: array, size: <int field> | rest}``: a run of values whose length is an earlier
+  int field (filled in when packing) or everything that is left;
+- ``last_step: true``: a trailing value present only in an episode's last message.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from std_msgs.msg import Float64MultiArray
+
+from trpl_ros.nodes import convert
+from trpl_ros.nodes.contract import endpoint
+
+_TYPES = ("int", "bool", "float", "array")
+
+
+@dataclasses.dataclass(frozen=True)
+class LayoutField:
+    """One entry of a schema's ``layout``."""
+
+    name: str
+    type: str
+    size: str | None = None
+    """For arrays: the int field that holds the length, or ``"rest"``."""
+    last_step: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskObservation:
+    """One ``task/observation``: what the task shows at t_k.
+
+    Attributes
+    ----------
+    step : int
+        Control step k.
+    observation : array, shape [obs_dim]
+        The full observation (``PandaSim.observation``).
+    context : array, shape [context_obs_dim]
+        The context observation (``PandaSim.context_observation``).
+    """
+
+    step: int
+    observation: np.ndarray
+    context: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class StepReward:
+    """One ``task/reward``: the reward and end flags of step k (t_k -> t_{k+1}).
+
+    The final errors (m, rad) are set on the episode's last step only, None elsewhere.
+    """
+
+    step: int
+    reward: float
+    terminated: bool
+    truncated: bool
+    success: bool
+    diverged: bool
+    final_position_error_m: float | None = None
+    final_rotation_error_rad: float | None = None
+
+    @property
+    def ends_episode(self) -> bool:
+        """Whether the sim ended the episode with this step."""
+        return self.terminated or self.truncated or self.diverged
+
+
+class ArrayCodec:
+    """Packs and unpacks the values of one tagged-array topic by the field names of its schema.
+
+    Parameters
+    ----------
+    topic : str
+        Relative topic name of the contract (``"task/reward"``).
+    record : type
+        The dataclass of one message; its fields are the layout's, less the array sizes.
+    """
+
+    def __init__(self, topic: str, record: type):
+        self.topic, self.record = topic, record
+        self.fields = tuple(_field(topic, raw) for raw in endpoint(topic).layout)
+        if not self.fields:
+            raise RuntimeError(f"msg_schemas: {topic} has no layout; add one (see trpl_ros.nodes.task_codec)")
+        self.size_fields = {f.size for f in self.fields if f.type == "array" and f.size != "rest"}
+        names = [f.name for f in self.fields if f.name not in self.size_fields]
+        expected = [f.name for f in dataclasses.fields(record)]
+        if names != expected:
+            raise RuntimeError(f"msg_schemas: the layout of {topic} names {names}, {record.__name__} has "
+                               f"{expected}; make them the same fields in the same order")
+        self.min_size = sum(1 for f in self.fields if f.type != "array" and not f.last_step)
+
+    def pack(self, value) -> np.ndarray:
+        """The values [n] (float64) of ``value``, an instance of ``record``, in layout order."""
+        values = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+        arrays = {f.size: np.asarray(values[f.name], dtype=np.float64).ravel()
+                  for f in self.fields if f.type == "array" and f.size != "rest"}
+        parts = []
+        for f in self.fields:
+            if f.name in self.size_fields:
+                parts.append([arrays[f.name].size])
+            elif f.type == "array":
+                parts.append(np.asarray(values[f.name], dtype=np.float64).ravel())
+            elif f.last_step and values[f.name] is None:
+                continue
+            else:
+                parts.append([float(values[f.name])])
+        return np.concatenate(parts).astype(np.float64, copy=False)
+
+    def unpack(self, data, action: str):
+        """The ``record`` of values ``data`` [n]; raises ``convert.Rejected`` saying what is wrong."""
+        data = np.asarray(data, dtype=np.float64)
+        values, sizes, at = {}, {}, 0
+        for f in self.fields:
+            if f.type == "array":
+                n = data.size - at if f.size == "rest" else sizes[f.size]
+                if n < 0 or at + n > data.size:
+                    raise convert.Rejected(f"{self.topic}: {f.name} needs {n} values at {at}, the message has "
+                                           f"{data.size} in all; {action}")
+                values[f.name], at = data[at:at + n].copy(), at + n
+                continue
+            if at == data.size and f.last_step:
+                values[f.name] = None
+                continue
+            if at >= data.size:
+                raise convert.Rejected(f"{self.topic}: no value for {f.name} (message of {data.size}); {action}")
+            raw, at = data[at], at + 1
+            if f.name in self.size_fields:
+                sizes[f.name] = int(raw)
+            else:
+                values[f.name] = int(raw) if f.type == "int" else bool(raw) if f.type == "bool" else float(raw)
+        if at != data.size:
+            raise convert.Rejected(f"{self.topic}: {data.size - at} values after the last field; {action}")
+        return self.record(**values)
+
+    def encode(self, episode: int, value) -> Float64MultiArray:
+        """The tagged message of ``value`` (an instance of ``record``) in ``episode``."""
+        return convert.make_tagged_array(f"{convert.episode_tag(episode)}/step:{int(value.step)}", self.pack(value))
+
+    def decode(self, msg, action: str):
+        """(episode, ``record``) of a message; raises ``convert.Rejected`` saying what is wrong."""
+        episode, step, data = convert.read_tagged_array(msg, self.topic, action, min_size=self.min_size)
+        value = self.unpack(data, action)
+        if value.step != step:
+            raise convert.Rejected(f"{self.topic}: the label says step {step}, the values step {value.step}; "
+                                   f"{action}")
+        return episode, value
+
+
+def _field(topic: str, raw: dict) -> LayoutField:
+    field = LayoutField(**raw)
+    if field.type not in _TYPES or (field.type == "array") != (field.size is not None):
+        raise RuntimeError(f"msg_schemas: {topic} layout entry {raw} is malformed; expected a type of {_TYPES} "
+                           f"and a size exactly for arrays")
+    return field
+
+
+OBSERVATION = ArrayCodec("task/observation", TaskObservation)
+"""The codec of ``task/observation``: ``OBSERVATION.encode(episode, TaskObservation(...))``."""
+REWARD = ArrayCodec("task/reward", StepReward)
+"""The codec of ``task/reward``: ``REWARD.decode(msg, action) -> (episode, StepReward)``."""
