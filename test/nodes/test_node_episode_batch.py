@@ -93,7 +93,21 @@ def test_records_reassembled_give_the_in_process_batch_exactly(repo_root, tmp_pa
     got = mp3_batch(rebuilt, slots, 3, trainer.value, a.gamma, a.gae_lambda)
     for name in ("obs", "actions", "log_probs", "advantages", "returns", "old_mean", "old_cov", "values"):
         assert torch.equal(getattr(got, name), getattr(want, name)), name
+
+    # The learner node drives its trainer: the update from the received episodes is the
+    # in-process update of the same rollout, parameter for parameter.
+    twin = MP3Trainer(cfg, lambda c: RolloutPool(rollout_config(c), num_workers=0), default_callbacks=False)
+    twin.generator.set_state(trainer.generator.get_state())
+    want_metrics = trainer.learn(sampler, rollout.segments, 3)
+    got_metrics = twin.learn_from_episodes(rebuilt, slots, 3)
+    assert twin.iteration == trainer.iteration == 1
+    assert np.array_equal(list(got_metrics.values()), list(want_metrics.values()), equal_nan=True)
+    for (name, mine), theirs in zip(twin.policy.state_dict().items(), trainer.policy.state_dict().values()):
+        assert torch.equal(mine, theirs), name
+    for (name, mine), theirs in zip(twin.value.state_dict().items(), trainer.value.state_dict().values()):
+        assert torch.equal(mine, theirs), name
     trainer.close()
+    twin.close()
 
 
 def test_layout_check_names_the_mismatch():

@@ -20,10 +20,9 @@ import sys
 from pathlib import Path
 
 import gymnasium as gym
-import yaml
 
 from trpl_ros.learning.checkpoint import CheckpointError
-from trpl_ros.learning.config import ConfigError, apply_overrides, load_config, to_dict
+from trpl_ros.learning.config import ConfigError, apply_overrides, load_config
 
 
 def ensure_registered(env_id: str) -> None:
@@ -52,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         overrides.append(f"trainer.out_dir={args.out}")
     # Imported here so that `train --help` stays fast.
     from trpl_ros.learning.trainer import Trainer
+    from trpl_ros.learning.trainers.session import TrainingSession
     from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config
     from trpl_ros.learning.mp3_vlearn import is_mp3_vlearn_data, load_mp3_vlearn_config
     from trpl_ros.learning.vlearn_trainer import (VlearnTrainer, is_vlearn_config, load_vlearn_config,
@@ -84,8 +84,7 @@ def main(argv: list[str] | None = None) -> int:
                 ensure_registered(cfg.env.id)
                 trainer = trainer_cls(cfg)
         out = trainer.out_dir
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.yaml").write_text(yaml.safe_dump(to_dict(trainer.cfg), sort_keys=False))
+        TrainingSession(trainer).write_config()
         metrics = trainer.train()
         trainer.close()
     except (ConfigError, CheckpointError, ValueError) as err:

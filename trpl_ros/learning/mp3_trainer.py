@@ -258,6 +258,13 @@ class MP3Trainer(MPEpisodesMixin):
         self.iteration += 1
         return metrics
 
+    def learn_from_episodes(self, sampler: SegmentSampler, slots, num_episodes: int) -> dict[str, float]:
+        """The update from a batch of received episodes (``learner_node``'s topic mode): ``learn``.
+
+        ``sampler.records`` and ``slots`` are the episodes laid out as a rollout lays them out
+        (``nodes.episode_batch.assemble``); ``MP3VlearnTrainer`` has the same method."""
+        return self.learn(sampler, slots, num_episodes)
+
     # ---------------------------------------------------------------- loop
     def train_iteration(self) -> dict[str, float]:
         """One collect + update (+ evaluation when due); advances ``iteration``."""

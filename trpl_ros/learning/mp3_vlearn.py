@@ -236,6 +236,11 @@ class MP3VlearnTrainer(MPEpisodesMixin):
         metrics.update({"buffer/size": float(len(self.buffer)), "charts/samples": float(len(batch))})
         return metrics
 
+    def learn_from_episodes(self, sampler, slots, num_episodes: int) -> dict[str, float]:
+        """The update from a batch of received episodes (``learner_node``'s topic mode):
+        ``learn_from_segments`` on the sampler's records; as ``MP3Trainer.learn_from_episodes``."""
+        return self.learn_from_segments(sampler.records, slots)
+
     def train_iteration(self) -> dict[str, float]:
         """One iteration with the trainer's own rollouts: collect, learn, evaluate when due."""
         t0 = time.perf_counter()

@@ -32,6 +32,7 @@ from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
 from trpl_ros.learning.projections import gaussian_entropy, target_entropy
 from trpl_ros.learning.policy import (GaussianPolicy, ValueNetwork,
                                       gaussian_log_prob, gaussian_sample)
+from trpl_ros.learning.trainers.session import TrainingSession
 
 _COLLECT, _EVAL = 0, 1
 
@@ -107,22 +108,18 @@ def build_policy(cfg: ExperimentConfig, obs_dim: int, act_dim: int) -> GaussianP
 
 
 def run_training(trainer) -> dict[str, float]:
-    """The loop every trainer shares: ``train_iteration`` until ``cfg.trainer.iterations``, with the
-    callbacks around it (an ``on_iteration_end`` returning False stops); the last metrics."""
+    """The loop every trainer shares: ``train_iteration`` until ``cfg.trainer.iterations``, in a
+    ``TrainingSession`` (an ``on_iteration_end`` returning False stops); the last metrics."""
     metrics: dict[str, float] = {}
-    for cb in trainer.callbacks:
-        cb.on_train_start(trainer)
+    session = TrainingSession(trainer)
+    session.start()
     try:
         while trainer.iteration < trainer.cfg.trainer.iterations:
             metrics = trainer.train_iteration()
-            stop = False
-            for cb in trainer.callbacks:
-                stop |= cb.on_iteration_end(trainer, metrics) is False
-            if stop:
+            if session.after_iteration(metrics):
                 break
     finally:
-        for cb in trainer.callbacks:
-            cb.on_train_end(trainer)
+        session.finish(save_latest=False)
     return metrics
 
 

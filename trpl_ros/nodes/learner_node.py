@@ -11,12 +11,13 @@ Two sources of episodes (parameter ``rollouts``):
   once, duplicates ignored, gaps counted as lost, records of an older policy version dropped and
   counted as stale. When ``episodes_per_iteration`` current-version episodes are in, they are
   sorted by (source, sequence), laid out as the in-process rollout lays them out
-  (``episode_batch.assemble``) and the same update runs (``mp3_batch`` + ``policy_update``).
+  (``episode_batch.assemble``) and the trainer's own update runs on them
+  (``learn_from_episodes``: ``MP3Trainer.learn``, exactly what a local iteration runs).
 - ``topic`` with an ``mp3_vlearn`` config (off-policy over ROS): records of *any* policy version
   are accepted (counted as ``off_policy`` when not the current one): their segments, with the
   behaviour log-densities the planner recorded, go into the replay buffer, and each
   ``episodes_per_iteration`` new episodes trigger one epoch of Vlearn updates
-  (``MP3VlearnTrainer.learn_from_segments``). Nothing is stale for this learner.
+  (``MP3VlearnTrainer.learn_from_episodes``). Nothing is stale for this learner.
 
 After every update the node publishes the policy on ``learner/policy`` (the checkpoint's
 safetensors bytes, transient_local, versioned by the iteration; ``planner_node`` hot-reloads it
@@ -24,7 +25,8 @@ between episodes; signed with the stack's key when ``policy_key_file`` or
 ``$TRPL_POLICY_KEY_FILE`` names one, see ``policy_auth``) and one JSON object on
 ``learner/metrics``, logs one line, and runs the
 trainer's callbacks: ``progress.csv``, TensorBoard, ``checkpoints/{latest,best}.safetensors``
-in the train CLI's format (``resume`` continues a run exactly like ``train --resume``).
+in the train CLI's format (``resume`` continues a run exactly like ``train --resume``), in the
+``TrainingSession`` that ``run_training`` uses too.
 Nothing is ever unpickled: a record that does not decode costs one log line.
 """
 
@@ -35,16 +37,14 @@ import math
 import time
 from pathlib import Path
 
-import yaml
 from std_msgs.msg import String, UInt8MultiArray
 
-from trpl_ros.learning.algorithms import policy_update
-from trpl_ros.learning.algorithms.mp3 import mp3_batch
 from trpl_ros.learning.checkpoint import CheckpointError
-from trpl_ros.learning.config import ConfigError, apply_overrides, to_dict
+from trpl_ros.learning.config import ConfigError, apply_overrides
 from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config, read_experiment_yaml
 from trpl_ros.learning.mp3_trainer import MP3Trainer
 from trpl_ros.learning.mp3_vlearn import MP3VlearnTrainer, is_mp3_vlearn_data, load_mp3_vlearn_config
+from trpl_ros.learning.trainers.session import TrainingSession
 from trpl_ros.nodes import common, convert, policy_auth
 from trpl_ros.nodes.episode_batch import Episode, EpisodeLedger, assemble, check_layout
 from trpl_ros.nodes.episode_record import RecordError, decode_episode
@@ -139,14 +139,12 @@ class LearnerNode(Node):
         self.heard_at: dict[str, float] = {}  # source -> wall time of its last record (a dead stack goes silent)
         self.in_iteration = False
         self.finished = False
-        self.saved_iteration = t.iteration
+        self.session = TrainingSession(t)
         self.last_update_at = time.monotonic()
         self.starts = [t.sampler().step_of_call(s) for s in range(t.segments)]
 
-        t.out_dir.mkdir(parents=True, exist_ok=True)
-        (t.out_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(t.cfg), sort_keys=False))
-        for cb in t.callbacks:
-            cb.on_train_start(t)
+        self.session.write_config()
+        self.session.start()
         self.pub_policy = common.publisher(self, "learner/policy")
         self.pub_metrics = common.publisher(self, "learner/metrics")
         self._publish_policy()
@@ -167,12 +165,9 @@ class LearnerNode(Node):
         if not self.finished:
             if self.in_iteration:
                 self.get_logger().info(f"stopped during iteration {t.iteration + 1}; the latest checkpoint "
-                                       f"is iteration {self.saved_iteration}")
-            elif t.iteration > self.saved_iteration:
-                # Between iterations the state is complete: saving it makes resume exact.
-                t.save(t.out_dir / "checkpoints" / "latest.safetensors")
-            for cb in t.callbacks:
-                cb.on_train_end(t)
+                                       f"is iteration {self.session.saved_iteration}")
+            # Between iterations the state is complete: saving it makes resume exact.
+            self.session.finish(save_latest=not self.in_iteration)
         t.close()
         print(f"learner_node counts: {json.dumps(self.ledger.counts)}", flush=True)
 
@@ -183,12 +178,7 @@ class LearnerNode(Node):
 
     def _after_update(self, metrics: dict) -> None:
         t = self.trainer
-        stop = False
-        for cb in t.callbacks:
-            stop |= cb.on_iteration_end(t, metrics) is False
-        every = t.cfg.trainer.checkpoint_every
-        if (every and t.iteration % every == 0) or t.iteration == t.cfg.trainer.iterations:
-            self.saved_iteration = t.iteration  # what CheckpointCallback just wrote
+        over = self.session.after_iteration(metrics)
         self._publish_policy()
         full = {"iteration": t.iteration, "env_steps": t.env_steps, "learner/version": t.iteration, **metrics,
                 **{f"learner/episodes_{k}": v for k, v in self.ledger.counts.items()},
@@ -199,7 +189,7 @@ class LearnerNode(Node):
                                                for s, at in sorted(self.heard_at.items())}}
         self.pub_metrics.publish(String(data=json.dumps(_finite(full))))
         self.get_logger().info(_summary(t, metrics, self.ledger.counts if self.topic_mode else None))
-        if stop or t.iteration >= t.cfg.trainer.iterations:
+        if over:
             self._finish()
 
     def _finish(self) -> None:
@@ -207,13 +197,8 @@ class LearnerNode(Node):
             return
         self.finished = True
         t = self.trainer
-        if t.iteration > self.saved_iteration:
-            t.save(t.out_dir / "checkpoints" / "latest.safetensors")
-            self.saved_iteration = t.iteration
-        for cb in t.callbacks:
-            cb.on_train_end(t)
-        self.get_logger().info(f"training done at iteration {t.iteration}; checkpoint "
-                               f"{t.out_dir / 'checkpoints' / 'latest.safetensors'}")
+        self.session.finish()
+        self.get_logger().info(f"training done at iteration {t.iteration}; checkpoint {self.session.latest_path}")
         if self.p["on_done"] == "exit":
             self._deliver_before_exit()
             raise SystemExit(0)
@@ -281,25 +266,13 @@ class LearnerNode(Node):
             self._topic_update()
 
     def _topic_update(self) -> None:
-        t, a = self.trainer, self.trainer.cfg.algorithm
+        t = self.trainer
         n = t.episodes_per_iteration
         episodes = sorted(self.pending[:n], key=lambda e: (e.source, e.sequence))
         self.pending = self.pending[n:]
         t0 = time.perf_counter()
         sampler = t.sampler()
-        slots = assemble(episodes, sampler)
-        if self.off_policy:  # into the replay buffer, then one epoch of Vlearn updates
-            metrics = t.learn_from_segments(sampler.records, slots)
-        else:
-            # As in local collection: both normalizers see the iteration's policy inputs first.
-            for rec in sampler.records:
-                t.policy.obs_normalizer.update(rec["obs"])
-                if t.value is not None:
-                    t.value.obs_normalizer.update(rec["obs"])
-            batch = mp3_batch(sampler, slots, n, t.value, a.gamma, a.gae_lambda)
-            metrics = policy_update(t.policy, t.value, t.optimizers, batch, a, t.generator)
-            metrics["charts/samples"] = float(len(batch))
-            t.iteration += 1
+        metrics = t.learn_from_episodes(sampler, assemble(episodes, sampler), n)  # advances iteration
         t.env_steps += sum(int(e.meta["steps"]) for e in episodes)
         returns = [float(e.meta["episode_return"]) for e in episodes]
         metrics.update({"charts/episodes": float(n),

@@ -1,0 +1,1 @@
+"""What every trainer shares: the session around a run (callbacks, checkpoints on exit)."""
