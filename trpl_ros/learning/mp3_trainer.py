@@ -9,7 +9,7 @@ with an *episode source* instead of a Gymnasium vector env: any object with
   ``energy``, ``final_position_error_m``, ``final_rotation_error_rad``, ``lengths``;
 
 which is ``trpl_ros.sim.rollout.RolloutPool``. ``learning`` does not import ``sim``: the caller
-passes ``make_rollouts(cfg)`` (``trpl_ros.cli.mp3_wiring.make_rollouts`` in the CLI); the
+passes ``make_rollouts(cfg)`` (``trpl_ros.sim.mp3_wiring.make_rollouts`` in the CLI); the
 learner node can pass episodes arriving over ROS the same way.
 
 Reproducibility: iteration i runs its episodes with the rollout seed derived from (seed, i);
@@ -257,6 +257,13 @@ class MP3Trainer(MPEpisodesMixin):
         metrics["charts/samples"] = float(len(batch))
         self.iteration += 1
         return metrics
+
+    def learn_from_episodes(self, sampler: SegmentSampler, slots, num_episodes: int) -> dict[str, float]:
+        """The update from a batch of received episodes (``learner_node``'s topic mode): ``learn``.
+
+        ``sampler.records`` and ``slots`` are the episodes laid out as a rollout lays them out
+        (``nodes.episode_batch.assemble``); ``MP3VlearnTrainer`` has the same method."""
+        return self.learn(sampler, slots, num_episodes)
 
     # ---------------------------------------------------------------- loop
     def train_iteration(self) -> dict[str, float]:
