@@ -27,7 +27,7 @@ import torch
 from trpl_ros.cli.report import stratified_bootstrap_ci
 from trpl_ros.cli.train import ensure_registered
 from trpl_ros.learning.config import load_config
-from trpl_ros.learning.trainer import Trainer, make_vector_env
+from trpl_ros.learning.trainers.onpolicy import Trainer, make_vector_env
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config" / "experiments"
 

@@ -47,7 +47,7 @@ from trpl_ros.sim.mp3_wiring import build_trainer, resume_trainer  # noqa: E402
 from trpl_ros.learning.config import apply_overrides  # noqa: E402
 from trpl_ros.learning.config import load_config  # noqa: E402
 from trpl_ros.learning.mp3_config import load_mp3_config  # noqa: E402
-from trpl_ros.learning.trainer import Trainer  # noqa: E402
+from trpl_ros.learning.trainers.onpolicy import Trainer  # noqa: E402
 
 import trpl_ros.sim  # noqa: E402,F401  (registers the Gymnasium ids)
 
@@ -324,7 +324,7 @@ def throughput(config: str, iterations: int, workers: int, eval_every: int, repe
     The two alternate in blocks of ``iterations`` so load drifts hit both; one JSON line each
     for the collection, update and evaluation shares and the ratio.
     """
-    from trpl_ros.learning.trainer import derived_seeds
+    from trpl_ros.learning.trainers.onpolicy import derived_seeds
 
     cfg = load_mp3_config(CFG / config, COMMON + ["trainer.out_dir=/tmp/bench_mp3_throughput",
                                                   f"trainer.eval_every={eval_every}", f"task.num_workers={workers}"])

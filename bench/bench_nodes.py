@@ -152,7 +152,7 @@ def planner_figure(tmp: Path) -> dict:
     from trpl_ros.learning.algorithms.mp3 import SegmentSampler
     from trpl_ros.learning.mp3_config import load_mp3_config
     from trpl_ros.learning.mp3_skill import load_skill
-    from trpl_ros.learning.mp3_trainer import MP3Trainer
+    from trpl_ros.learning.trainers.mp3 import MP3Trainer
     from trpl_ros.sim.planning import plan_segment, segment_length
     from trpl_ros.sim.rollout import RolloutPool
     from trpl_ros.sim.tasks import make_task

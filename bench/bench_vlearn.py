@@ -42,8 +42,8 @@ import torch
 from trpl_ros.cli.report import stratified_bootstrap_ci
 from trpl_ros.cli.train import ensure_registered
 from trpl_ros.learning.config import load_config
-from trpl_ros.learning.trainer import Trainer
-from trpl_ros.learning.vlearn_trainer import VlearnTrainer, load_vlearn_config
+from trpl_ros.learning.trainers.onpolicy import Trainer
+from trpl_ros.learning.trainers.vlearn import VlearnTrainer, load_vlearn_config
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config" / "experiments"
 
@@ -92,16 +92,14 @@ def _run(kind: str, name: str, env_id: str, seed: int, budget: int, eval_episode
 
 def _run_weights(name: str, seed: int, budget: int, overrides: list[str]):
     """One MP3-BB reach run; (initial eval success, [(env steps, eval success)], wall s, steps)."""
+    from trpl_ros.learning.trainers.registry import load_experiment
     from trpl_ros.sim.mp3_wiring import build_trainer
-    from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config, read_experiment_yaml
-    from trpl_ros.learning.mp3_vlearn import load_mp3_vlearn_config
 
     with tempfile.TemporaryDirectory() as out:
         path = CONFIG_DIR / f"{name}.yaml"
-        load = load_mp3_config if is_mp3_data(read_experiment_yaml(path)) else load_mp3_vlearn_config
-        cfg = load(path, [f"seed={seed}", f"trainer.out_dir={out}", "trainer.eval_every=10", "trainer.eval_episodes=20",
-                          "trainer.progress_bar=false", "trainer.tensorboard=false", "trainer.checkpoint_every=0",
-                          *overrides])
+        _, cfg = load_experiment(path, [f"seed={seed}", f"trainer.out_dir={out}", "trainer.eval_every=10",
+                                        "trainer.eval_episodes=20", "trainer.progress_bar=false",
+                                        "trainer.tensorboard=false", "trainer.checkpoint_every=0", *overrides])
         trainer = build_trainer(cfg, default_callbacks=False)
         initial = trainer.evaluate()["eval/success_rate"]
         points, start = [], time.perf_counter()

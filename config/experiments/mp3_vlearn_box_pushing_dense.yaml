@@ -1,4 +1,4 @@
-# Vlearn in MP weight space (trpl_ros.learning.mp3_vlearn) on box pushing, dense reward, with
+# Vlearn in MP weight space (trpl_ros.learning.trainers.mp3_vlearn) on box pushing, dense reward, with
 # replanning: the MP3 task and ProDMP of table B.2 (4 basis + goal per joint, replanning every
 # 25 of 100 steps, observation = full state + t/T), the Vlearn learner of table C.1 (batch 64,
 # buffer 5e5, lr 5e-4, eps_mu 0.1, eps_Sigma 0.0005, policy update interval 2, [256, 256] relu,

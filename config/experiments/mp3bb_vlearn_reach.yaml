@@ -1,4 +1,4 @@
-# Vlearn in MP weight space (trpl_ros.learning.mp3_vlearn) on the demo's reach task, MP3-BB:
+# Vlearn in MP weight space (trpl_ros.learning.trainers.mp3_vlearn) on the demo's reach task, MP3-BB:
 # one ProDMP goal (7 weights) per episode from the goal context. Off-policy: the last 10 iterations stay
 # in the replay buffer; the learner node also trains this from /learner/episodes of any policy
 # version. Table C.1 values where they carry over (batch 64, twin critics, tau 5e-3,

@@ -350,7 +350,7 @@ def test_a_process_killed_during_save_leaves_a_complete_latest(tmp_path):
 @pytest.fixture(scope="module")
 def step_checkpoint(tmp_path_factory):
     from trpl_ros.learning.config import load_config
-    from trpl_ros.learning.trainer import Trainer
+    from trpl_ros.learning.trainers.onpolicy import Trainer
 
     tiny = ["env.id=trpl_ros/PointMass-v0", "env.num_envs=2", "policy.hidden=[8]", "value.hidden=[8]",
             "trainer.eval_episodes=1", "trainer.tensorboard=false", "trainer.progress_bar=false"]

@@ -22,7 +22,7 @@ from trpl_ros.sim.mp3_wiring import make_rollouts
 from trpl_ros.learning.algorithms import policy_update
 from trpl_ros.learning.algorithms.update import explained_variance
 from trpl_ros.learning.mp3_config import load_mp3_config
-from trpl_ros.learning.mp3_trainer import MP3Trainer
+from trpl_ros.learning.trainers.mp3 import MP3Trainer
 from trpl_ros.learning.policy import ValueNetwork
 
 CONFIGS = Path(__file__).resolve().parents[2] / "config" / "experiments"

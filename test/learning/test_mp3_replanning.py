@@ -12,7 +12,7 @@ from trpl_ros.learning.algorithms import policy_update
 from trpl_ros.learning.checkpoint import CheckpointError
 from trpl_ros.learning.mp3_config import load_mp3_config
 from trpl_ros.learning.mp3_skill import load_skill
-from trpl_ros.learning.mp3_trainer import MP3Trainer
+from trpl_ros.learning.trainers.mp3 import MP3Trainer
 
 EPS_MU, EPS_SIGMA = 0.05, 0.0005
 

@@ -1,4 +1,4 @@
-"""Vlearn in MP weight space (trpl_ros.learning.mp3_vlearn): segment transitions from real
+"""Vlearn in MP weight space (trpl_ros.learning.trainers.mp3_vlearn): segment transitions from real
 rollouts, learning on reach within a CI budget, determinism and exact resume."""
 
 from pathlib import Path
@@ -10,7 +10,7 @@ import torch
 from trpl_ros.sim.mp3_wiring import make_rollouts
 from trpl_ros.learning.config import ConfigError
 from trpl_ros.learning.mp3_skill import load_skill
-from trpl_ros.learning.mp3_vlearn import MP3VlearnTrainer, load_mp3_vlearn_config, segment_transitions
+from trpl_ros.learning.trainers.mp3_vlearn import MP3VlearnTrainer, load_mp3_vlearn_config, segment_transitions
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -10,7 +10,7 @@ from trpl_ros.learning.algorithms import OnPolicyBatch, ppo_surrogate, value_los
 from trpl_ros.learning.algorithms.trpl import trpl_surrogate
 from trpl_ros.learning.config import AlgorithmConfig, load_config
 from trpl_ros.learning.policy import gaussian_log_prob
-from trpl_ros.learning.trainer import Trainer
+from trpl_ros.learning.trainers.onpolicy import Trainer
 
 torch.set_num_threads(1)
 

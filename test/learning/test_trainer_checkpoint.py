@@ -9,7 +9,7 @@ from safetensors.torch import save_file
 from trpl_ros.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from trpl_ros.learning.config import ConfigError, load_config
 from trpl_ros.learning.logging import CsvLogger
-from trpl_ros.learning.trainer import Trainer
+from trpl_ros.learning.trainers.onpolicy import Trainer
 
 torch.set_num_threads(1)
 

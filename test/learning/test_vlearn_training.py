@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from trpl_ros.learning.config import ConfigError
-from trpl_ros.learning.trainer import _EVAL, derived_seeds, make_vector_env
-from trpl_ros.learning.vlearn_trainer import VlearnTrainer, load_vlearn_config
+from trpl_ros.learning.trainers.onpolicy import _EVAL, derived_seeds, make_vector_env
+from trpl_ros.learning.trainers.vlearn import VlearnTrainer, load_vlearn_config
 
 torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parents[2]

@@ -40,7 +40,7 @@ def make_checkpoint(path, repo_root, task: str = "box_pushing_dense", horizon: i
     ``samples_per_iteration`` must be a multiple of the segments per episode (ceil(horizon / 25))."""
     from trpl_ros.sim.mp3_wiring import rollout_config
     from trpl_ros.learning.mp3_config import load_mp3_config
-    from trpl_ros.learning.mp3_trainer import MP3Trainer
+    from trpl_ros.learning.trainers.mp3 import MP3Trainer
     from trpl_ros.sim.rollout import RolloutPool
 
     cfg = load_mp3_config(repo_root / "config/experiments/mp3_box_pushing_dense.yaml", [

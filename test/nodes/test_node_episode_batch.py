@@ -13,7 +13,7 @@ import torch
 from trpl_ros.sim.mp3_wiring import rollout_config
 from trpl_ros.learning.algorithms.mp3 import mp3_batch
 from trpl_ros.learning.mp3_config import load_mp3_config
-from trpl_ros.learning.mp3_trainer import MP3Trainer
+from trpl_ros.learning.trainers.mp3 import MP3Trainer
 from trpl_ros.nodes.episode_batch import Episode, EpisodeLedger, assemble, check_layout
 from trpl_ros.nodes.episode_record import decode_episode, encode_episode
 from trpl_ros.sim.rollout import RolloutPool

@@ -9,7 +9,7 @@ import torch
 from nodes_stack import node_cmd, wait_ready
 from trpl_ros.learning.checkpoint import load_checkpoint
 from trpl_ros.learning.mp3_skill import load_skill
-from trpl_ros.learning.mp3_vlearn import MP3VlearnTrainer, load_mp3_vlearn_config
+from trpl_ros.learning.trainers.mp3_vlearn import MP3VlearnTrainer, load_mp3_vlearn_config
 from trpl_ros.nodes.learner_node import TopicEpisodes
 from trpl_ros.nodes.planner_node import payload_version
 

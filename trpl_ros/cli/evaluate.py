@@ -33,22 +33,13 @@ import torch
 from trpl_ros.learning.checkpoint import CheckpointError, load_checkpoint, load_module
 from trpl_ros.learning.config import ConfigError, ExperimentConfig, from_dict
 
-def checkpoint_kind(meta: dict[str, Any]) -> str:
-    """``'mp3'``, ``'vlearn'`` or ``'step'`` for a checkpoint's JSON metadata ``meta``.
 
-    MP3 trainers store a ``skill`` description, Vlearn trainers ``algorithm: 'vlearn'``; the
-    config's ``algorithm.name`` is the fallback for either.
-    """
-    if not isinstance(meta, dict):
-        raise ValueError(f"meta: expected the checkpoint's JSON mapping, got {type(meta).__name__}")
-    config = meta.get("config")
-    algorithm = config.get("algorithm") if isinstance(config, dict) else None
-    name = algorithm.get("name") if isinstance(algorithm, dict) else None
-    if "skill" in meta or name in ("mp3", "mp3_vlearn"):
-        return "mp3"
-    if meta.get("algorithm") == "vlearn" or name == "vlearn":
-        return "vlearn"
-    return "step"
+def checkpoint_kind(meta: dict[str, Any]) -> str:
+    """``'mp3'``, ``'vlearn'`` or ``'step'`` for a checkpoint's JSON metadata ``meta``
+    (``trpl_ros.learning.trainers.registry.checkpoint_evaluation``)."""
+    from trpl_ros.learning.trainers.registry import checkpoint_evaluation
+
+    return checkpoint_evaluation(meta)
 
 
 def _evaluate_mp3(path: Path, tensors, meta, episodes: Optional[int], seed: Optional[int]) -> tuple[int, int, dict]:
@@ -68,7 +59,7 @@ def _evaluate_on_envs(cfg, episodes: Optional[int], seed: Optional[int], make_ac
     """Deterministic evaluation of a Gymnasium-env checkpoint: ``make_actor(envs)`` rebuilds the
     acting network from the checkpoint; episodes and seed default to the run's own."""
     from trpl_ros.cli.train import ensure_registered
-    from trpl_ros.learning.trainer import evaluate_policy, make_vector_env
+    from trpl_ros.learning.trainers.onpolicy import evaluate_policy, make_vector_env
 
     torch.set_num_threads(cfg.trainer.torch_threads)
     n = episodes or cfg.trainer.eval_episodes
@@ -82,7 +73,7 @@ def _evaluate_on_envs(cfg, episodes: Optional[int], seed: Optional[int], make_ac
 
 
 def _evaluate_vlearn(path: Path, tensors, meta, episodes: Optional[int], seed: Optional[int]) -> tuple[int, int, dict]:
-    from trpl_ros.learning.vlearn_trainer import VlearnExperimentConfig, build_agent, evaluation_actor
+    from trpl_ros.learning.trainers.vlearn import VlearnExperimentConfig, build_agent, evaluation_actor
 
     cfg = from_dict(VlearnExperimentConfig, meta["config"])
 
@@ -96,7 +87,7 @@ def _evaluate_vlearn(path: Path, tensors, meta, episodes: Optional[int], seed: O
 
 
 def _evaluate_step(path: Path, tensors, meta, episodes: Optional[int], seed: Optional[int]) -> tuple[int, int, dict]:
-    from trpl_ros.learning.trainer import build_policy
+    from trpl_ros.learning.trainers.onpolicy import build_policy
 
     cfg = from_dict(ExperimentConfig, meta["config"])
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import gymnasium as gym
 
 from trpl_ros.learning.checkpoint import CheckpointError
-from trpl_ros.learning.config import ConfigError, apply_overrides, load_config
+from trpl_ros.learning.config import ConfigError, apply_overrides
 
 
 def ensure_registered(env_id: str) -> None:
@@ -50,12 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None:
         overrides.append(f"trainer.out_dir={args.out}")
     # Imported here so that `train --help` stays fast.
-    from trpl_ros.learning.trainer import Trainer
+    from trpl_ros.learning.trainers.registry import algorithm_of, load_experiment
     from trpl_ros.learning.trainers.session import TrainingSession
-    from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config
-    from trpl_ros.learning.mp3_vlearn import is_mp3_vlearn_data, load_mp3_vlearn_config
-    from trpl_ros.learning.vlearn_trainer import (VlearnTrainer, is_vlearn_config, load_vlearn_config,
-                                                  read_config_data)
     try:
         if args.resume is not None:
             if args.config is not None:
@@ -63,26 +59,19 @@ def main(argv: list[str] | None = None) -> int:
             edit = lambda data: apply_overrides(data, overrides)  # noqa: E731
             from trpl_ros.learning.checkpoint import read_meta
             saved = read_meta(args.resume).get("config", {})
-            ensure_registered(str(saved.get("env", {}).get("id", "")))
-            trainer_cls = VlearnTrainer if is_vlearn_config(saved) else Trainer
-            if is_mp3_data(saved) or is_mp3_vlearn_data(saved):  # wired to the simulation there
+            algorithm = algorithm_of(saved)
+            if algorithm.episodic:  # wired to the simulation there
                 trainer = importlib.import_module("trpl_ros.sim.mp3_wiring").resume_trainer(args.resume, edit)
             else:
-                trainer = trainer_cls.from_checkpoint(args.resume, config_edit=edit)
+                ensure_registered(str(saved.get("env", {}).get("id", "")))
+                trainer = algorithm.trainer_class.from_checkpoint(args.resume, config_edit=edit)
         else:
-            data = read_config_data(args.config, overrides)
-            episodic = is_mp3_data(data) or is_mp3_vlearn_data(data)
-            if episodic:  # algorithm.name: mp3 | mp3_vlearn
-                load = load_mp3_config if is_mp3_data(data) else load_mp3_vlearn_config
-                trainer = importlib.import_module("trpl_ros.sim.mp3_wiring").build_trainer(
-                    load(args.config, overrides))
-            elif is_vlearn_config(data):  # algorithm.name: vlearn
-                cfg, trainer_cls = load_vlearn_config(args.config, overrides), VlearnTrainer
+            algorithm, cfg = load_experiment(args.config, overrides)
+            if algorithm.episodic:
+                trainer = importlib.import_module("trpl_ros.sim.mp3_wiring").build_trainer(cfg)
             else:
-                cfg, trainer_cls = load_config(args.config, overrides), Trainer
-            if not episodic:
                 ensure_registered(cfg.env.id)
-                trainer = trainer_cls(cfg)
+                trainer = algorithm.trainer_class(cfg)
         out = trainer.out_dir
         TrainingSession(trainer).write_config()
         metrics = trainer.train()

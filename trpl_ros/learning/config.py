@@ -108,11 +108,12 @@ class AlgorithmConfig:
 
 
 @dataclass
-class TrainerConfig:
+class RunConfig:
+    """The ``trainer`` section every trainer has: the loop of ``trainers.base.TrainerBase``."""
+
     iterations: int = 100
-    """Collect -> update iterations."""
-    samples_per_iteration: int = 2048
-    """Environment steps per iteration over all envs (a multiple of env.num_envs)."""
+    """Iterations of the loop (on-policy and MP3: collect -> update; Vlearn: epochs of
+    ``algorithm.updates_per_epoch`` steps and updates)."""
     eval_every: int = 10
     """Evaluate every this many iterations (0: never; the last iteration is always evaluated)."""
     eval_episodes: int = 10
@@ -127,6 +128,15 @@ class TrainerConfig:
     """Write TensorBoard events to out_dir/tb."""
     torch_threads: int = 1
     """torch.set_num_threads; 1 keeps runs bit-reproducible."""
+
+
+@dataclass
+class TrainerConfig(RunConfig):
+    """The ``trainer`` section of the on-policy and MP3 trainers."""
+
+    samples_per_iteration: int = 2048
+    """Samples per iteration: environment steps over all envs (a multiple of env.num_envs), or
+    MP3 segment samples (a multiple of the segments per episode)."""
 
 
 @dataclass
@@ -218,8 +228,9 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     return data
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> ExperimentConfig:
-    """Read an ``ExperimentConfig`` from YAML ``path`` (or defaults) plus ``overrides``."""
+def read_config_data(path: str | Path | None, overrides: list[str] | None = None) -> dict:
+    """The raw mapping of experiment YAML ``path`` (empty without one) with ``overrides`` applied;
+    every config loader (and ``trainers.registry.load_experiment``) reads through this."""
     data: dict = {}
     if path is not None:
         path = Path(path)
@@ -229,5 +240,9 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
             data = yaml.safe_load(path.read_text()) or {}
         except yaml.YAMLError as err:
             raise ConfigError(f"config {path}: not valid YAML ({str(err).splitlines()[0]})") from None
-    apply_overrides(data, overrides or [])
-    return from_dict(ExperimentConfig, data)
+    return apply_overrides(data, overrides or [])
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> ExperimentConfig:
+    """Read an ``ExperimentConfig`` from YAML ``path`` (or defaults) plus ``overrides``."""
+    return from_dict(ExperimentConfig, read_config_data(path, overrides))

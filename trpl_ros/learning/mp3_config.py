@@ -17,10 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
-import yaml
-
-from trpl_ros.learning.config import (AlgorithmConfig, ConfigError, PolicyConfig, TrainerConfig,
-                                      apply_overrides, from_dict)
+from trpl_ros.learning.config import (AlgorithmConfig, ConfigError, PolicyConfig, TrainerConfig, from_dict,
+                                      read_config_data)
 
 METHOD = "mp3"
 """Value of ``algorithm.name`` that marks an MP3 experiment."""
@@ -138,26 +136,8 @@ class MP3ExperimentConfig:
         return self.task.replan_every is None
 
 
-def is_mp3_data(data: dict) -> bool:
-    """Whether a parsed experiment mapping is an MP3 experiment (``algorithm: {name: mp3}``)."""
-    algorithm = data.get("algorithm") if isinstance(data, dict) else None
-    return isinstance(algorithm, dict) and algorithm.get("name") == METHOD
-
-
-def read_experiment_yaml(path: str | Path) -> dict:
-    """The raw mapping of an experiment YAML file; ``ConfigError`` if missing or invalid."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config: no such file {path}")
-    try:
-        return yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as err:
-        raise ConfigError(f"config {path}: not valid YAML ({str(err).splitlines()[0]})") from None
-
-
 def load_mp3_config(path: str | Path | None = None, overrides: list[str] | None = None) -> MP3ExperimentConfig:
     """An ``MP3ExperimentConfig`` from YAML ``path`` (or the defaults) plus ``key=value`` overrides."""
-    data = {} if path is None else read_experiment_yaml(path)
-    apply_overrides(data, overrides or [])
+    data = read_config_data(path, overrides)
     data.setdefault("algorithm", {}).setdefault("name", METHOD)
     return from_dict(MP3ExperimentConfig, data)

@@ -41,9 +41,8 @@ from std_msgs.msg import String, UInt8MultiArray
 
 from trpl_ros.learning.checkpoint import CheckpointError
 from trpl_ros.learning.config import ConfigError, apply_overrides
-from trpl_ros.learning.mp3_config import is_mp3_data, load_mp3_config, read_experiment_yaml
-from trpl_ros.learning.mp3_trainer import MP3Trainer
-from trpl_ros.learning.mp3_vlearn import MP3VlearnTrainer, is_mp3_vlearn_data, load_mp3_vlearn_config
+from trpl_ros.learning.trainers.mp3 import MPEpisodesTrainer
+from trpl_ros.learning.trainers.registry import ALGORITHMS, load_experiment
 from trpl_ros.learning.trainers.session import TrainingSession
 from trpl_ros.nodes import common, convert, policy_auth
 from trpl_ros.nodes.episode_batch import Episode, EpisodeLedger, assemble, check_layout
@@ -82,7 +81,7 @@ class TopicEpisodes:
         raise RuntimeError("rollouts: topic: episodes arrive on learner/episodes, the learner does not simulate")
 
 
-def build(params: dict) -> tuple[MP3Trainer | MP3VlearnTrainer, str]:
+def build(params: dict) -> tuple[MPEpisodesTrainer, str]:
     """The trainer the parameters describe (new or resumed) and where it came from (log text)."""
     if params["rollouts"] not in ("local", "topic"):
         raise ValueError(f"rollouts: expected 'local' or 'topic', got {params['rollouts']!r}")
@@ -94,14 +93,11 @@ def build(params: dict) -> tuple[MP3Trainer | MP3VlearnTrainer, str]:
     if int(params["iterations"]) > 0:
         overrides.append(f"trainer.iterations={int(params['iterations'])}")
     try:
-        data = read_experiment_yaml(params["config"])
-        if is_mp3_data(data):
-            cfg, trainer_cls = load_mp3_config(params["config"], overrides), MP3Trainer
-        elif is_mp3_vlearn_data(data):
-            cfg, trainer_cls = load_mp3_vlearn_config(params["config"], overrides), MP3VlearnTrainer
-        else:
-            raise ValueError(f"config: {params['config']} is neither an MP3 nor an MP3 Vlearn experiment "
-                             f"(algorithm.name: mp3 | mp3_vlearn)")
+        algorithm, cfg = load_experiment(params["config"], overrides)
+        if not algorithm.episodic:
+            raise ValueError(f"config: {params['config']} is not an MP episode experiment (algorithm.name: "
+                             f"{' | '.join(n for n, a in ALGORITHMS.items() if a.episodic)}); learner_node trains those")
+        trainer_cls = algorithm.trainer_class
         resume = params["resume"]
         if resume == "auto":
             latest = Path(cfg.trainer.out_dir) / "checkpoints" / "latest.safetensors"

@@ -19,7 +19,9 @@ import numpy as np
 from trpl_ros.control import PDGravityController
 from trpl_ros.learning.mp3_config import MP3ExperimentConfig
 from trpl_ros.learning.mp3_skill import Skill
-from trpl_ros.learning.mp3_trainer import MP3Trainer, evaluate_mean_weights
+from trpl_ros.learning.config import ConfigError, from_dict
+from trpl_ros.learning.trainers.mp3 import evaluate_mean_weights
+from trpl_ros.learning.trainers.registry import algorithm_of, algorithm_of_config
 from trpl_ros.robot.models import load_models
 from trpl_ros.sim.planning import observation_with_desired, plan_segment, segment_length
 from trpl_ros.sim.rollout import RolloutConfig, RolloutPool
@@ -140,17 +142,16 @@ def make_recorder(cfg: MP3ExperimentConfig) -> Callable:
 
 
 def _trainer_class(cfg) -> type:
-    from trpl_ros.learning.mp3_vlearn import MP3VlearnExperimentConfig, MP3VlearnTrainer
-
-    return MP3VlearnTrainer if isinstance(cfg, MP3VlearnExperimentConfig) else MP3Trainer
+    return algorithm_of_config(cfg).trainer_class
 
 
 def experiment_config(data: dict):
     """The typed config of a saved MP3 / weight-space Vlearn experiment mapping (checkpoint metadata)."""
-    from trpl_ros.learning.config import from_dict
-    from trpl_ros.learning.mp3_vlearn import MP3VlearnExperimentConfig, is_mp3_vlearn_data
-
-    return from_dict(MP3VlearnExperimentConfig if is_mp3_vlearn_data(data) else MP3ExperimentConfig, data)
+    algorithm = algorithm_of(data)
+    if not algorithm.episodic:
+        raise ConfigError(f"algorithm.name: expected an MP episode algorithm (mp3 | mp3_vlearn), got "
+                          f"{algorithm.name!r}")
+    return from_dict(algorithm.config_class, data)
 
 
 def build_trainer(cfg, **kwargs):

@@ -1,7 +1,7 @@
 """The MP3 / MP3-BB training loop: MP episodes -> segment samples -> the learning core's update.
 
-It mirrors ``trainer.Trainer`` (same callbacks, checkpoint layout, metric names), but collects
-with an *episode source* instead of a Gymnasium vector env: any object with
+A ``base.TrainerBase`` (the loop, callbacks, checkpoints of every trainer) that collects with an
+*episode source* instead of a Gymnasium vector env: any object with
 
 - ``task``: ``horizon``, ``control_dt_s``, ``duration_s``, ``obs_dim``, ``context_obs_dim``;
 - ``run(policy, mp, num_episodes, seed) -> batch`` with ``batch.segments`` (``episodes``,
@@ -20,24 +20,20 @@ iteration i reproduces the uninterrupted run.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 import torch
 
-from trpl_ros.learning.algorithms import make_optimizers, policy_update
+from trpl_ros.learning.algorithms import SURROGATES, make_optimizers, policy_update
 from trpl_ros.learning.algorithms.mp3 import SegmentSampler, mp3_batch
-from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
-                                          load_optimizers, module_tensors, optimizers_tensors, save_checkpoint)
-from trpl_ros.learning.config import ConfigError, from_dict, to_dict
-from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
+from trpl_ros.learning.config import ConfigError, to_dict
 from trpl_ros.learning.mp3_config import MP3ExperimentConfig
 from trpl_ros.learning.mp3_metrics import episode_metrics, jerk_rms
 from trpl_ros.learning.mp3_skill import WeightSpaceMP, skill_bytes, skill_meta
 from trpl_ros.learning.policy import ValueNetwork, gaussian_log_prob
-from trpl_ros.learning.trainer import (CheckpointCallback, build_policy, derived_seeds, record_if_best,
-                                       run_training)
+from trpl_ros.learning.trainers.base import TrainerBase, derived_seeds
+from trpl_ros.learning.trainers.onpolicy import build_policy
 
 _COLLECT, _EVAL = 0, 1
 
@@ -90,14 +86,13 @@ def evaluate_mean_weights(rollouts, policy, mp, num_episodes: int, seed: int, *,
     return metrics
 
 
-class MPEpisodesMixin:
+class MPEpisodesTrainer(TrainerBase):
     """What every trainer of MP episodes shares (``MP3Trainer``, ``mp3_vlearn.MP3VlearnTrainer``):
-    the episode layout of ``cfg.task`` on the source's task, the MP, sampling, evaluation, the
-    skill description and closing the episode source. Needs ``cfg``, ``rollouts``, ``policy``,
-    ``generator`` and ``recorder``."""
+    the episode layout of ``cfg.task`` on the source's task, the MP, sampling, one iteration's
+    episodes, evaluation, the skill description and its payload, closing the episode source.
+    Needs ``cfg``, ``rollouts``, ``policy``, ``generator`` and ``recorder``; a subclass adds
+    ``learn_from_episodes`` (the update from one batch of episodes)."""
 
-    config_class: type
-    """The experiment config dataclass checkpoints of this trainer are read back into."""
     sampler_updates_normalizer = False
     """Whether a collecting sampler merges its observations into the policy's normalizer (no
     trainer does: statistics change between iterations, never within one)."""
@@ -128,6 +123,32 @@ class MPEpisodesMixin:
                               None if deterministic else self.generator, deterministic,
                               update_normalizer=self.sampler_updates_normalizer and not deterministic)
 
+    def collect(self):
+        """Run one iteration's episodes; returns the sampler, the rollout and episode statistics."""
+        sampler = self.sampler()
+        seed = derived_seeds(self.cfg.seed, _COLLECT, self.iteration, n=1)[0]
+        rollout = self.rollouts.run(sampler, self.mp, self.episodes_per_iteration, seed)
+        self.env_steps += int(np.sum(rollout.lengths))
+        stats = {"charts/episodes": float(self.episodes_per_iteration),
+                 **{k.replace("return_mean", "episodic_return"): v
+                    for k, v in episode_metrics(rollout, "charts").items()}}
+        return sampler, rollout, stats
+
+    def learn_from_episodes(self, sampler: SegmentSampler, slots, num_episodes: int) -> dict[str, float]:
+        """The update from a batch of episodes (collected here, or received by ``learner_node``):
+        ``sampler.records`` and ``slots`` laid out as a rollout lays them out
+        (``nodes.episode_batch.assemble``); advances ``iteration``."""
+        raise NotImplementedError
+
+    def iterate(self) -> tuple[dict[str, float], dict[str, float]]:
+        """One iteration with the trainer's own rollouts: collect, then learn."""
+        t0 = time.perf_counter()
+        sampler, rollout, metrics = self.collect()
+        t1 = time.perf_counter()
+        metrics.update(self.learn_from_episodes(sampler, rollout.segments, self.episodes_per_iteration))
+        t2 = time.perf_counter()
+        return metrics, {"time/collect_s": t1 - t0, "time/update_s": t2 - t1}
+
     def evaluate(self, episodes: Optional[int] = None) -> dict[str, float]:
         """Mean-weight episodes on fixed contexts (the same every call): return, success,
         energy, final errors, and ``eval/jerk_rms`` with a recorder."""
@@ -143,26 +164,26 @@ class MPEpisodesMixin:
                           c.task.condition_on_desired, self.use_context, self.append_phase, c.mp, self.policy,
                           c.policy, self.observe_desired)
 
+    def policy_payload(self) -> bytes:
+        """The ``/learner/policy`` bytes of the current policy (``mp3_skill.load_skill`` reads them)."""
+        return skill_bytes(self.policy, {"config": to_dict(self.cfg), "iteration": self.iteration,
+                                         "skill": self.skill_meta()})
+
+    def checkpoint_meta(self) -> dict[str, Any]:
+        """The skill description travels in every checkpoint (planners load it)."""
+        return {"skill": self.skill_meta()}
+
     def close(self) -> None:
         close = getattr(self.rollouts, "close", None)
         if close is not None:
             close()
 
-    def save(self, path: str | Path) -> Path:
-        """Write the full training state and the skill description to ``path`` (atomic)."""
-        return save_checkpoint(path, *self.state_tensors())
 
-    @classmethod
-    def from_checkpoint(cls, path: str | Path, make_rollouts: Callable, config_edit: Optional[Callable] = None,
-                        **kwargs):
-        """A trainer resumed from ``path`` with the checkpoint's config (optionally edited)."""
-        data = checkpoint_config(path, config_edit)
-        trainer = cls(from_dict(cls.config_class, data), make_rollouts, **kwargs)
-        trainer.load_state(path)
-        return trainer
+MPEpisodesMixin = MPEpisodesTrainer
+"""The former name of ``MPEpisodesTrainer``."""
 
 
-class MP3Trainer(MPEpisodesMixin):
+class MP3Trainer(MPEpisodesTrainer):
     """Owns the MP, networks, optimizers, RNG and the episode source of one MP3 run.
 
     Parameters
@@ -184,15 +205,13 @@ class MP3Trainer(MPEpisodesMixin):
     def __init__(self, cfg: MP3ExperimentConfig, make_rollouts: Callable[[MP3ExperimentConfig], Any],
                  callbacks: Sequence[Any] = (), default_callbacks: bool = True,
                  recorder: Optional[Callable] = None):
-        self.cfg = cfg
-        t, a = cfg.trainer, cfg.algorithm
-        if a.surrogate not in ("ppo", "trpl"):
-            raise ConfigError(f"algorithm.surrogate: expected 'ppo' or 'trpl', got {a.surrogate!r}")
+        a = cfg.algorithm
+        if a.surrogate not in SURROGATES:
+            raise ConfigError(f"algorithm.surrogate: expected one of {tuple(SURROGATES)}, got {a.surrogate!r}")
         if a.normalize_rewards:
             raise ConfigError("algorithm.normalize_rewards: not used by MP3 (segment returns are not step "
                               "rewards); set value.normalize_targets: true to fit the critic in standardized units")
-        torch.set_num_threads(t.torch_threads)
-        torch.manual_seed(cfg.seed)
+        self._seed(cfg)
         self.rollouts = make_rollouts(cfg)
         obs_dim = self._init_layout(cfg, self.rollouts.task)
         self.policy = build_policy(cfg, obs_dim, self.mp.num_params)
@@ -200,29 +219,8 @@ class MP3Trainer(MPEpisodesMixin):
                                    cfg.policy.obs_clip, cfg.value.normalize_targets)
                       if cfg.value.use_critic else None)
         self.optimizers = make_optimizers(self.policy, self.value, a)
-        self.generator = torch.Generator().manual_seed(cfg.seed)
         self.recorder = recorder
-        self.iteration, self.env_steps = 0, 0
-        self.best: Optional[list[float]] = None
-        self.out_dir = Path(t.out_dir)
-        self.callbacks: list[Any] = []
-        if default_callbacks:
-            self.callbacks.append(CsvLogger(self.out_dir / "progress.csv"))
-            if t.tensorboard:
-                self.callbacks.append(TensorBoardLogger(self.out_dir / "tb"))
-            self.callbacks += [CheckpointCallback(), ProgressBar(t.progress_bar)]
-        self.callbacks += list(callbacks)
-
-    def collect(self):
-        """Run one iteration's episodes; returns the sampler, the rollout and episode statistics."""
-        sampler = self.sampler()
-        seed = derived_seeds(self.cfg.seed, _COLLECT, self.iteration, n=1)[0]
-        rollout = self.rollouts.run(sampler, self.mp, self.episodes_per_iteration, seed)
-        self.env_steps += int(np.sum(rollout.lengths))
-        stats = {"charts/episodes": float(self.episodes_per_iteration),
-                 **{k.replace("return_mean", "episodic_return"): v
-                    for k, v in episode_metrics(rollout, "charts").items()}}
-        return sampler, rollout, stats
+        self._start_run(callbacks, default_callbacks)
 
     def make_batch(self, sampler: SegmentSampler, segments, num_episodes: int):
         """The ``OnPolicyBatch`` of a finished collection (``learn`` updates on it).
@@ -259,69 +257,15 @@ class MP3Trainer(MPEpisodesMixin):
         return metrics
 
     def learn_from_episodes(self, sampler: SegmentSampler, slots, num_episodes: int) -> dict[str, float]:
-        """The update from a batch of received episodes (``learner_node``'s topic mode): ``learn``.
-
-        ``sampler.records`` and ``slots`` are the episodes laid out as a rollout lays them out
-        (``nodes.episode_batch.assemble``); ``MP3VlearnTrainer`` has the same method."""
+        """``learn``: the same update for collected and for received episodes."""
         return self.learn(sampler, slots, num_episodes)
 
-    # ---------------------------------------------------------------- loop
-    def train_iteration(self) -> dict[str, float]:
-        """One collect + update (+ evaluation when due); advances ``iteration``."""
-        t0 = time.perf_counter()
-        sampler, rollout, metrics = self.collect()
-        t1 = time.perf_counter()
-        metrics.update(self.learn(sampler, rollout.segments, self.episodes_per_iteration))
-        t2 = time.perf_counter()
-        t = self.cfg.trainer
-        if (t.eval_every and self.iteration % t.eval_every == 0) or self.iteration == t.iterations:
-            metrics.update(self.evaluate())
-        metrics["time/collect_s"] = t1 - t0
-        metrics["time/update_s"] = t2 - t1
-        return metrics
-
-    def train(self) -> dict[str, float]:
-        """Run until ``trainer.iterations``; returns the last iteration's metrics."""
-        return run_training(self)
-
     # ---------------------------------------------------------------- checkpoints
-    def is_best(self, metrics: dict[str, float]) -> bool:
-        """Record and report whether this evaluation beats the best (success, then return)."""
-        return record_if_best(self, metrics)
+    def checkpoint_modules(self) -> dict[str, torch.nn.Module]:
+        return {"policy": self.policy} if self.value is None else {"policy": self.policy, "value": self.value}
 
-    def policy_payload(self) -> bytes:
-        """The ``/learner/policy`` bytes of the current policy (``mp3_skill.load_skill`` reads them)."""
-        return skill_bytes(self.policy, {"config": to_dict(self.cfg), "iteration": self.iteration,
-                                         "skill": self.skill_meta()})
-
-    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        tensors = {**module_tensors("policy", self.policy),
-                   "rng/generator": self.generator.get_state(), "rng/torch": torch.get_rng_state()}
+    def checkpoint_optimizers(self) -> dict[str, torch.optim.Optimizer]:
         optimizers = {"policy": self.optimizers.policy}
         if self.value is not None:
-            tensors.update(module_tensors("value", self.value))
             optimizers["value"] = self.optimizers.value
-        opt_tensors, groups = optimizers_tensors(optimizers)
-        tensors.update(opt_tensors)
-        meta = {"config": to_dict(self.cfg), "iteration": self.iteration, "env_steps": self.env_steps,
-                "best": self.best, "optimizer_param_groups": groups, "skill": self.skill_meta()}
-        return tensors, meta
-
-    def load_state(self, path: str | Path) -> None:
-        """Restore the full training state from checkpoint ``path`` (written by ``save``)."""
-        path = Path(path)
-        tensors, meta = load_checkpoint(path)
-        for key in ("iteration", "env_steps", "optimizer_param_groups"):
-            if key not in meta:
-                raise CheckpointError(f"checkpoint {path}: not a training checkpoint (no '{key}')")
-        load_module("policy", self.policy, tensors, path)
-        optimizers = {"policy": self.optimizers.policy}
-        if self.value is not None:
-            load_module("value", self.value, tensors, path)
-            optimizers["value"] = self.optimizers.value
-        load_optimizers(path, optimizers, tensors, meta)
-        self.generator.set_state(tensors["rng/generator"])
-        torch.set_rng_state(tensors["rng/torch"])
-        self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])
-        self.best = meta.get("best")
-
+        return optimizers

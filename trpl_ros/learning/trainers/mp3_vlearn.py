@@ -27,7 +27,6 @@ kept, not dropped.
 
 from __future__ import annotations
 
-import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,16 +36,12 @@ import numpy as np
 import torch
 
 from trpl_ros.learning.algorithms.vlearn import ReplayBatch, ReplayBuffer, VlearnConfig, make_agent
-from trpl_ros.learning.checkpoint import (CheckpointError, load_checkpoint, load_module, load_optimizers,
-                                          module_tensors, optimizers_tensors)
-from trpl_ros.learning.config import (ConfigError, PolicyConfig, TrainerConfig, apply_overrides, from_dict,
-                                      to_dict)
-from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
-from trpl_ros.learning.mp3_config import MP3TaskConfig, MPConfig, read_experiment_yaml
-from trpl_ros.learning.mp3_metrics import episode_metrics
-from trpl_ros.learning.mp3_skill import skill_bytes
-from trpl_ros.learning.mp3_trainer import MPEpisodesMixin
-from trpl_ros.learning.trainer import CheckpointCallback, build_policy, derived_seeds, record_if_best, run_training
+from trpl_ros.learning.checkpoint import CheckpointError, module_tensors
+from trpl_ros.learning.config import ConfigError, PolicyConfig, TrainerConfig, from_dict, read_config_data
+from trpl_ros.learning.mp3_config import MP3TaskConfig, MPConfig
+from trpl_ros.learning.trainers.base import restore_replay_buffer
+from trpl_ros.learning.trainers.mp3 import MPEpisodesTrainer
+from trpl_ros.learning.trainers.onpolicy import build_policy
 
 METHOD = "mp3_vlearn"
 """Value of ``algorithm.name`` that marks a weight-space Vlearn experiment."""
@@ -106,17 +101,10 @@ class MP3VlearnExperimentConfig:
         return self.task.replan_every is None
 
 
-def is_mp3_vlearn_data(data: dict) -> bool:
-    """Whether a parsed experiment mapping says ``algorithm: {name: mp3_vlearn}``."""
-    algorithm = data.get("algorithm") if isinstance(data, dict) else None
-    return isinstance(algorithm, dict) and algorithm.get("name") == METHOD
-
-
 def load_mp3_vlearn_config(path: str | Path | None = None,
                            overrides: list[str] | None = None) -> MP3VlearnExperimentConfig:
     """An ``MP3VlearnExperimentConfig`` from YAML ``path`` (or the defaults) plus overrides."""
-    data = {} if path is None else read_experiment_yaml(path)
-    apply_overrides(data, overrides or [])
+    data = read_config_data(path, overrides)
     data.setdefault("algorithm", {}).setdefault("name", METHOD)
     return from_dict(MP3VlearnExperimentConfig, data)
 
@@ -162,7 +150,7 @@ def segment_transitions(records: list[dict], slots) -> ReplayBatch:
     return ReplayBatch(**{f: torch.cat([getattr(p, f) for p in parts]) for f in ReplayBuffer._FIELDS})
 
 
-class MP3VlearnTrainer(MPEpisodesMixin):
+class MP3VlearnTrainer(MPEpisodesTrainer):
     """Owns the MP, the Vlearn agent, the replay buffer, the RNG and the episode source of one run.
 
     Parameters
@@ -184,27 +172,15 @@ class MP3VlearnTrainer(MPEpisodesMixin):
     def __init__(self, cfg: MP3VlearnExperimentConfig, make_rollouts: Callable[[Any], Any],
                  callbacks: Sequence[Any] = (), default_callbacks: bool = True,
                  recorder: Optional[Callable] = None):
-        self.cfg = cfg
-        t, a = cfg.trainer, cfg.algorithm
-        torch.set_num_threads(t.torch_threads)
-        torch.manual_seed(cfg.seed)
+        a = cfg.algorithm
+        self._seed(cfg)
         self.rollouts = make_rollouts(cfg)
         obs_dim = self._init_layout(cfg, self.rollouts.task)
         self.agent = make_agent(build_policy(cfg, obs_dim, self.mp.num_params), obs_dim, cfg.value.hidden,
                                 cfg.value.activation, a, cfg.policy.normalize_obs, cfg.policy.obs_clip)
         self.buffer = ReplayBuffer(a.buffer_size, obs_dim, self.mp.num_params)
-        self.generator = torch.Generator().manual_seed(cfg.seed)
         self.recorder = recorder
-        self.iteration, self.env_steps = 0, 0
-        self.best: Optional[list[float]] = None
-        self.out_dir = Path(t.out_dir)
-        self.callbacks: list[Any] = []
-        if default_callbacks:
-            self.callbacks.append(CsvLogger(self.out_dir / "progress.csv"))
-            if t.tensorboard:
-                self.callbacks.append(TensorBoardLogger(self.out_dir / "tb"))
-            self.callbacks += [CheckpointCallback(), ProgressBar(t.progress_bar)]
-        self.callbacks += list(callbacks)
+        self._start_run(callbacks, default_callbacks)
 
     @property
     def policy(self):
@@ -237,35 +213,9 @@ class MP3VlearnTrainer(MPEpisodesMixin):
         return metrics
 
     def learn_from_episodes(self, sampler, slots, num_episodes: int) -> dict[str, float]:
-        """The update from a batch of received episodes (``learner_node``'s topic mode):
-        ``learn_from_segments`` on the sampler's records; as ``MP3Trainer.learn_from_episodes``."""
+        """``learn_from_segments`` on the sampler's records: the same update for collected and
+        for received episodes (of any policy version: off-policy)."""
         return self.learn_from_segments(sampler.records, slots)
-
-    def train_iteration(self) -> dict[str, float]:
-        """One iteration with the trainer's own rollouts: collect, learn, evaluate when due."""
-        t0 = time.perf_counter()
-        sampler = self.sampler()
-        seed = derived_seeds(self.cfg.seed, _COLLECT, self.iteration, n=1)[0]
-        rollout = self.rollouts.run(sampler, self.mp, self.episodes_per_iteration, seed)
-        self.env_steps += int(np.sum(rollout.lengths))
-        stats = {"charts/episodes": float(self.episodes_per_iteration),
-                 **{k.replace("return_mean", "episodic_return"): v
-                    for k, v in episode_metrics(rollout, "charts").items()}}
-        t1 = time.perf_counter()
-        metrics = {**stats, **self.learn_from_segments(sampler.records, rollout.segments)}
-        t2 = time.perf_counter()
-        t = self.cfg.trainer
-        if (t.eval_every and self.iteration % t.eval_every == 0) or self.iteration == t.iterations:
-            metrics.update(self.evaluate())
-        metrics["time/collect_s"] = t1 - t0
-        metrics["time/update_s"] = t2 - t1
-        return metrics
-
-    def train(self) -> dict[str, float]:
-        """Run until ``trainer.iterations``; returns the last iteration's metrics."""
-        return run_training(self)
-
-    is_best = record_if_best
 
     # ---------------------------------------------------------------- skill and checkpoints
     def skill_meta(self) -> dict:
@@ -274,42 +224,26 @@ class MP3VlearnTrainer(MPEpisodesMixin):
         meta["policy"]["layer_norm"] = bool(self.cfg.algorithm.layer_norm)
         return meta
 
-    def policy_payload(self) -> bytes:
-        """The ``/learner/policy`` bytes of pi_phi (``mp3_skill.load_skill`` reads them)."""
-        return skill_bytes(self.policy, {"config": to_dict(self.cfg), "iteration": self.iteration,
-                                         "skill": self.skill_meta()})
+    def checkpoint_modules(self) -> dict[str, torch.nn.Module]:
+        return {"agent": self.agent}
 
-    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    def checkpoint_optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {name: getattr(self.agent, f"{name}_optimizer") for name in ("policy", "critic")}
+
+    def extra_tensors(self) -> dict[str, torch.Tensor]:
         # policy/* duplicates agent/policy.* so that load_skill reads these checkpoints as it
         # reads MP3 ones (planner_node skill files, evaluate --checkpoint).
-        policy = {k: v.clone() for k, v in module_tensors("policy", self.policy).items()}  # no shared storage
-        tensors = {**policy, **module_tensors("agent", self.agent),
-                   "rng/generator": self.generator.get_state(), "rng/torch": torch.get_rng_state()}
+        tensors = {k: v.clone() for k, v in module_tensors("policy", self.policy).items()}  # no shared storage
         if self.cfg.trainer.save_buffer:
             tensors.update(self.buffer.state_tensors("buffer"))
-        opt_tensors, groups = optimizers_tensors({name: getattr(self.agent, f"{name}_optimizer")
-                                                  for name in ("policy", "critic")})
-        tensors.update(opt_tensors)
-        meta = {"config": to_dict(self.cfg), "algorithm": METHOD, "iteration": self.iteration,
-                "env_steps": self.env_steps, "best": self.best, "optimizer_param_groups": groups,
-                "skill": self.skill_meta()}
-        return tensors, meta
+        return tensors
 
-    def load_state(self, path: str | Path) -> None:
-        """Restore the full training state from checkpoint ``path`` (written by ``save``)."""
-        path = Path(path)
-        tensors, meta = load_checkpoint(path)
+    def load_extra(self, tensors: dict[str, torch.Tensor], path: Path) -> None:
+        restore_replay_buffer(self.buffer, tensors, path)
+
+    def checkpoint_meta(self) -> dict[str, Any]:
+        return {"algorithm": METHOD, **super().checkpoint_meta()}
+
+    def check_checkpoint(self, meta: dict[str, Any], path: Path) -> None:
         if meta.get("algorithm") != METHOD:
             raise CheckpointError(f"checkpoint {path}: not an {METHOD} training checkpoint")
-        load_module("agent", self.agent, tensors, path)
-        load_optimizers(path, {name: getattr(self.agent, f"{name}_optimizer") for name in ("policy", "critic")},
-                        tensors, meta)
-        if "buffer/obs" in tensors:
-            try:
-                self.buffer.load_state_tensors(tensors, "buffer")
-            except (KeyError, ValueError) as err:
-                raise CheckpointError(f"checkpoint {path}: replay buffer does not fit ({err})") from None
-        self.generator.set_state(tensors["rng/generator"])
-        torch.set_rng_state(tensors["rng/torch"])
-        self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])
-        self.best = meta.get("best")

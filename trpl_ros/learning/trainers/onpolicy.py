@@ -1,8 +1,7 @@
-"""The on-policy training loop: collect -> update -> log -> checkpoint -> evaluate.
+"""The on-policy trainer (PPO / TRPL on a Gymnasium vector env): collect -> update.
 
-Extension happens through callbacks (objects with ``on_train_start(trainer)``,
-``on_iteration_end(trainer, metrics)`` and ``on_train_end(trainer)``; returning False from
-``on_iteration_end`` stops training). Logging and checkpointing are such callbacks.
+The loop, callbacks, evaluation cadence and checkpoints are ``base.TrainerBase``'s; this module
+holds what is on-policy: step collection with GAE, the entropy schedule, env evaluation.
 
 Reproducibility: every iteration resets the environments with seeds derived from
 (seed, iteration), so episodes never cross iterations and a checkpoint (weights, normalizer
@@ -13,33 +12,24 @@ Episodes still running when an iteration ends are bootstrapped with V(s_T).
 
 from __future__ import annotations
 
-import math
 import time
-from pathlib import Path
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Optional, Sequence
 
 import gymnasium as gym
 import numpy as np
 import torch
 
 import trpl_ros.learning.envs  # noqa: F401  (registers the built-in test problems)
-from trpl_ros.learning.algorithms import (OnPolicyBatch, RewardScaler, gae, make_optimizers,
+from trpl_ros.learning.algorithms import (SURROGATES, OnPolicyBatch, RewardScaler, gae, make_optimizers,
                                           policy_update)
-from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
-                                          load_optimizers, module_tensors, optimizers_tensors, save_checkpoint)
-from trpl_ros.learning.config import ExperimentConfig, from_dict, to_dict
-from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
+from trpl_ros.learning.config import ExperimentConfig
 from trpl_ros.learning.projections import gaussian_entropy, target_entropy
 from trpl_ros.learning.policy import (GaussianPolicy, ValueNetwork,
                                       gaussian_log_prob, gaussian_sample)
-from trpl_ros.learning.trainers.session import TrainingSession
+from trpl_ros.learning.trainers.base import (CheckpointCallback, TrainerBase, derived_seeds,  # noqa: F401
+                                             record_if_best, run_training)
 
 _COLLECT, _EVAL = 0, 1
-
-
-def derived_seeds(seed: int, *keys: int, n: int) -> list[int]:
-    """``n`` independent 31-bit seeds for the stream (seed, *keys) (numpy SeedSequence)."""
-    return [int(s) for s in np.random.SeedSequence([seed, *keys]).generate_state(n) % (2 ** 31)]
 
 
 def make_vector_env(env_id: str, num_envs: int, kwargs: dict | None = None) -> gym.vector.VectorEnv:
@@ -107,36 +97,7 @@ def build_policy(cfg: ExperimentConfig, obs_dim: int, act_dim: int) -> GaussianP
                           p.init_std, p.min_std, p.normalize_obs, p.obs_clip)
 
 
-def run_training(trainer) -> dict[str, float]:
-    """The loop every trainer shares: ``train_iteration`` until ``cfg.trainer.iterations``, in a
-    ``TrainingSession`` (an ``on_iteration_end`` returning False stops); the last metrics."""
-    metrics: dict[str, float] = {}
-    session = TrainingSession(trainer)
-    session.start()
-    try:
-        while trainer.iteration < trainer.cfg.trainer.iterations:
-            metrics = trainer.train_iteration()
-            if session.after_iteration(metrics):
-                break
-    finally:
-        session.finish(save_latest=False)
-    return metrics
-
-
-def record_if_best(trainer, metrics: dict[str, float]) -> bool:
-    """Whether this evaluation beats ``trainer.best`` (success rate first, then return; a missing
-    success rate ranks lowest); updates ``trainer.best`` when it does."""
-    if "eval/return_mean" not in metrics:
-        return False
-    succ = metrics.get("eval/success_rate", float("nan"))
-    key = [-math.inf if math.isnan(succ) else succ, metrics["eval/return_mean"]]
-    if trainer.best is None or key > trainer.best:
-        trainer.best = key
-        return True
-    return False
-
-
-class Trainer:
+class Trainer(TrainerBase):
     """Owns the environments, networks, optimizers and RNG of one run.
 
     Parameters
@@ -148,16 +109,16 @@ class Trainer:
         If False, only ``callbacks`` run (nothing is written to disk unless they write it).
     """
 
+    config_class = ExperimentConfig
+
     def __init__(self, cfg: ExperimentConfig, callbacks: Sequence[Any] = (), default_callbacks: bool = True):
-        self.cfg = cfg
         t, a = cfg.trainer, cfg.algorithm
         if t.samples_per_iteration % cfg.env.num_envs:
             raise ValueError(f"trainer.samples_per_iteration: expected a multiple of env.num_envs "
                              f"({cfg.env.num_envs}), got {t.samples_per_iteration}")
-        if a.surrogate not in ("ppo", "trpl"):
-            raise ValueError(f"algorithm.surrogate: expected 'ppo' or 'trpl', got {a.surrogate!r}")
-        torch.set_num_threads(t.torch_threads)
-        torch.manual_seed(cfg.seed)
+        if a.surrogate not in SURROGATES:
+            raise ValueError(f"algorithm.surrogate: expected one of {tuple(SURROGATES)}, got {a.surrogate!r}")
+        self._seed(cfg)
         self.envs = make_vector_env(cfg.env.id, cfg.env.num_envs, cfg.env.kwargs)
         self.eval_envs = make_vector_env(cfg.env.id, max(t.eval_episodes, 1), cfg.env.kwargs)
         obs_dim = self.envs.single_observation_space.shape[0]
@@ -167,21 +128,10 @@ class Trainer:
                                   cfg.policy.obs_clip)
         self.optimizers = make_optimizers(self.policy, self.value, a)
         self.reward_scaler = RewardScaler(cfg.env.num_envs, a.gamma, a.reward_clip)
-        self.generator = torch.Generator().manual_seed(cfg.seed)
-        self.iteration = 0
-        self.env_steps = 0
-        self.best: Optional[list[float]] = None
+        self._start_run(callbacks, default_callbacks)
         with torch.no_grad():
             cov = self.policy.distribution(torch.zeros(1, obs_dim))[1]
             self.initial_entropy = float(gaussian_entropy(cov, self.policy.diag).mean())
-        self.out_dir = Path(t.out_dir)
-        self.callbacks: list[Any] = []
-        if default_callbacks:
-            self.callbacks.append(CsvLogger(self.out_dir / "progress.csv"))
-            if t.tensorboard:
-                self.callbacks.append(TensorBoardLogger(self.out_dir / "tb"))
-            self.callbacks += [CheckpointCallback(), ProgressBar(t.progress_bar)]
-        self.callbacks += list(callbacks)
 
     # ---------------------------------------------------------------- collection
     def collect(self) -> tuple[OnPolicyBatch, dict[str, float]]:
@@ -267,8 +217,8 @@ class Trainer:
         return target_entropy(min(self.iteration, self.cfg.trainer.iterations), self.cfg.trainer.iterations,
                               self.initial_entropy, a.target_entropy, a.entropy_temperature)
 
-    def train_iteration(self) -> dict[str, float]:
-        """One collect + update (+ evaluation when due); advances ``iteration``."""
+    def iterate(self) -> tuple[dict[str, float], dict[str, float]]:
+        """One collect + update; advances ``iteration``."""
         t0 = time.perf_counter()
         batch, metrics = self.collect()
         t1 = time.perf_counter()
@@ -276,81 +226,21 @@ class Trainer:
                                      self.generator, entropy_target=self.entropy_target()))
         t2 = time.perf_counter()
         self.iteration += 1
-        t = self.cfg.trainer
-        if (t.eval_every and self.iteration % t.eval_every == 0) or self.iteration == t.iterations:
-            metrics.update(self.evaluate())
-        metrics["time/collect_steps_per_s"] = len(batch) / max(t1 - t0, 1e-9)
-        metrics["time/update_s"] = t2 - t1
-        return metrics
-
-    def train(self) -> dict[str, float]:
-        """Run until ``trainer.iterations``; returns the last iteration's metrics."""
-        return run_training(self)
+        return metrics, {"time/collect_steps_per_s": len(batch) / max(t1 - t0, 1e-9), "time/update_s": t2 - t1}
 
     # ---------------------------------------------------------------- checkpoints
-    def is_best(self, metrics: dict[str, float]) -> bool:
-        """Record and report whether this evaluation beats the best (success, then return)."""
-        return record_if_best(self, metrics)
+    def checkpoint_modules(self) -> dict[str, torch.nn.Module]:
+        return {"policy": self.policy, "value": self.value, "reward_scaler": self.reward_scaler}
 
-    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        tensors = {**module_tensors("policy", self.policy), **module_tensors("value", self.value),
-                   **module_tensors("reward_scaler", self.reward_scaler),
-                   "rng/generator": self.generator.get_state(), "rng/torch": torch.get_rng_state()}
-        opt_tensors, groups = optimizers_tensors({"policy": self.optimizers.policy, "value": self.optimizers.value})
-        tensors.update(opt_tensors)
-        meta = {"config": to_dict(self.cfg), "iteration": self.iteration, "env_steps": self.env_steps,
-                "best": self.best, "initial_entropy": self.initial_entropy, "optimizer_param_groups": groups}
-        return tensors, meta
+    def checkpoint_optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"policy": self.optimizers.policy, "value": self.optimizers.value}
 
-    def save(self, path: str | Path) -> Path:
-        """Write the full training state to ``path`` (atomic)."""
-        return save_checkpoint(path, *self.state_tensors())
+    def checkpoint_meta(self) -> dict[str, Any]:
+        return {"initial_entropy": self.initial_entropy}
 
-    def load_state(self, path: str | Path) -> None:
-        """Restore the full training state from checkpoint ``path`` (written by ``save``)."""
-        path = Path(path)
-        tensors, meta = load_checkpoint(path)
-        for key in ("iteration", "env_steps", "optimizer_param_groups"):
-            if key not in meta:
-                raise CheckpointError(f"checkpoint {path}: not a training checkpoint (no '{key}')")
-        load_module("policy", self.policy, tensors, path)
-        load_module("value", self.value, tensors, path)
-        load_module("reward_scaler", self.reward_scaler, tensors, path)
-        load_optimizers(path, {"policy": self.optimizers.policy, "value": self.optimizers.value}, tensors, meta)
-        self.generator.set_state(tensors["rng/generator"])
-        torch.set_rng_state(tensors["rng/torch"])
-        self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])
-        self.best, self.initial_entropy = meta.get("best"), float(meta["initial_entropy"])
-
-    @classmethod
-    def from_checkpoint(cls, path: str | Path, config_edit: Optional[Callable[[dict], dict]] = None,
-                        **kwargs) -> "Trainer":
-        """A trainer resumed from ``path``, using the checkpoint's config (optionally edited)."""
-        data = checkpoint_config(path, config_edit)
-        trainer = cls(from_dict(ExperimentConfig, data), **kwargs)
-        trainer.load_state(path)
-        return trainer
+    def restore_meta(self, meta: dict[str, Any]) -> None:
+        self.initial_entropy = float(meta["initial_entropy"])
 
     def close(self) -> None:
         self.envs.close()
         self.eval_envs.close()
-
-
-class CheckpointCallback:
-    """Writes ``checkpoints/latest.safetensors`` every ``checkpoint_every`` iterations and at
-    the end, and ``checkpoints/best.safetensors`` whenever an evaluation is the best so far."""
-
-    def on_train_start(self, trainer: Trainer) -> None:
-        pass
-
-    def on_iteration_end(self, trainer: Trainer, metrics: dict[str, float]) -> None:
-        directory = trainer.out_dir / "checkpoints"
-        every = trainer.cfg.trainer.checkpoint_every
-        best = trainer.is_best(metrics)
-        if (every and trainer.iteration % every == 0) or trainer.iteration == trainer.cfg.trainer.iterations:
-            trainer.save(directory / "latest.safetensors")
-        if best:
-            trainer.save(directory / "best.safetensors")
-
-    def on_train_end(self, trainer: Trainer) -> None:
-        pass

@@ -19,45 +19,29 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import torch
-import yaml
 
 import trpl_ros.learning.envs  # noqa: F401  (registers the built-in test problems)
 from trpl_ros.learning.algorithms.vlearn import ReplayBatch, ReplayBuffer, VlearnConfig, make_agent, squash
-from trpl_ros.learning.checkpoint import (CheckpointError, checkpoint_config, load_checkpoint, load_module,
-                                          load_optimizers, module_tensors, optimizers_tensors, save_checkpoint)
-from trpl_ros.learning.config import (ConfigError, EnvConfig, PolicyConfig, ValueConfig, apply_overrides,
-                                      from_dict, to_dict)
-from trpl_ros.learning.logging import CsvLogger, ProgressBar, TensorBoardLogger
-from trpl_ros.learning.trainer import (CheckpointCallback, build_policy, clip_to_box, derived_seeds,
-                                       evaluate_policy, make_vector_env, record_if_best, run_training)
+from trpl_ros.learning.checkpoint import CheckpointError
+from trpl_ros.learning.config import EnvConfig, PolicyConfig, RunConfig, ValueConfig, from_dict, read_config_data
+from trpl_ros.learning.trainers.base import TrainerBase, derived_seeds, restore_replay_buffer
+from trpl_ros.learning.trainers.onpolicy import build_policy, clip_to_box, evaluate_policy, make_vector_env
 
 _COLLECT = 0
 
 
 @dataclass
-class VlearnTrainerConfig:
-    iterations: int = 100
-    """Epochs (each ``algorithm.updates_per_epoch`` env steps and updates)."""
-    eval_every: int = 10
-    """Evaluate every this many epochs (0: never; the last epoch is always evaluated)."""
-    eval_episodes: int = 10
-    """Episodes per evaluation (squashed mean action, frozen normalizer)."""
-    checkpoint_every: int = 10
-    """Write ``latest`` every this many epochs (and at the end)."""
-    save_buffer: bool = True
-    """Store the replay buffer in checkpoints (needed for an exact resume; up to buffer_size rows)."""
+class VlearnTrainerConfig(RunConfig):
+    """The ``trainer`` section of the step-based Vlearn trainer (an iteration is an epoch)."""
+
     out_dir: str = "runs/vlearn"
     """Run directory: checkpoints/, progress.csv, tb/."""
-    progress_bar: bool = True
-    """Show a tqdm progress bar (only on a terminal)."""
-    tensorboard: bool = True
-    """Write TensorBoard events to out_dir/tb."""
-    torch_threads: int = 1
-    """torch.set_num_threads; 1 keeps runs bit-reproducible."""
+    save_buffer: bool = True
+    """Store the replay buffer in checkpoints (needed for an exact resume; up to buffer_size rows)."""
 
 
 @dataclass
@@ -71,26 +55,6 @@ class VlearnExperimentConfig:
     value: ValueConfig = field(default_factory=lambda: ValueConfig(activation="relu"))
     algorithm: VlearnConfig = field(default_factory=VlearnConfig)
     trainer: VlearnTrainerConfig = field(default_factory=VlearnTrainerConfig)
-
-
-def is_vlearn_config(data: dict) -> bool:
-    """Whether a raw config mapping asks for Vlearn (``algorithm: {name: vlearn, ...}``)."""
-    algorithm = data.get("algorithm") if isinstance(data, dict) else None
-    return isinstance(algorithm, dict) and algorithm.get("name") == "vlearn"
-
-
-def read_config_data(path: str | Path | None, overrides: list[str] | None = None) -> dict:
-    """The raw mapping of YAML ``path`` (empty without one) with ``overrides`` applied."""
-    data: dict = {}
-    if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise ConfigError(f"config: no such file {path}")
-        try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as err:
-            raise ConfigError(f"config {path}: not valid YAML ({str(err).splitlines()[0]})") from None
-    return apply_overrides(data, overrides or [])
 
 
 def load_vlearn_config(path: str | Path | None = None, overrides: list[str] | None = None) -> VlearnExperimentConfig:
@@ -124,7 +88,7 @@ def evaluation_actor(policy, action_space, squash_actions: bool) -> _SquashedMod
     return _SquashedMode(policy, low, high, squash_actions)
 
 
-class VlearnTrainer:
+class VlearnTrainer(TrainerBase):
     """Owns the environments, the agent, the replay buffer and the RNG of one Vlearn run.
 
     Parameters
@@ -136,14 +100,16 @@ class VlearnTrainer:
         If False, only ``callbacks`` run.
     """
 
+    config_class = VlearnExperimentConfig
+    algorithm_marker = "vlearn"
+    """``algorithm`` in the checkpoint metadata: what ``evaluate`` and ``load_state`` look for."""
+
     def __init__(self, cfg: VlearnExperimentConfig, callbacks: Sequence[Any] = (), default_callbacks: bool = True):
-        self.cfg = cfg
         a, t = cfg.algorithm, cfg.trainer
         for name in ("batch_size", "buffer_size", "updates_per_epoch"):
             if getattr(a, name) < 1:
                 raise ValueError(f"algorithm.{name}: expected a positive int, got {getattr(a, name)}")
-        torch.set_num_threads(t.torch_threads)
-        torch.manual_seed(cfg.seed)
+        self._seed(cfg)
         self.envs = make_vector_env(cfg.env.id, cfg.env.num_envs, cfg.env.kwargs)
         self.eval_envs = make_vector_env(cfg.env.id, max(t.eval_episodes, 1), cfg.env.kwargs)
         space = self.envs.single_action_space
@@ -154,18 +120,7 @@ class VlearnTrainer:
             raise ValueError(f"algorithm.squash: {cfg.env.id} has unbounded actions {space}; set squash=false")
         self.agent = build_agent(cfg, obs_dim, act_dim)
         self.buffer = ReplayBuffer(a.buffer_size, obs_dim, act_dim)
-        self.generator = torch.Generator().manual_seed(cfg.seed)
-        self.iteration = 0
-        self.env_steps = 0
-        self.best: Optional[list[float]] = None
-        self.out_dir = Path(t.out_dir)
-        self.callbacks: list[Any] = []
-        if default_callbacks:
-            self.callbacks.append(CsvLogger(self.out_dir / "progress.csv"))
-            if t.tensorboard:
-                self.callbacks.append(TensorBoardLogger(self.out_dir / "tb"))
-            self.callbacks += [CheckpointCallback(), ProgressBar(t.progress_bar)]
-        self.callbacks += list(callbacks)
+        self._start_run(callbacks, default_callbacks)
 
     @property
     def policy(self):
@@ -179,8 +134,8 @@ class VlearnTrainer:
         return clip_to_box(actions, self.envs.single_action_space)
 
     # ---------------------------------------------------------------- one epoch
-    def train_iteration(self) -> dict[str, float]:
-        """One epoch of Algorithm 1 (+ evaluation when due); advances ``iteration``."""
+    def iterate(self) -> tuple[dict[str, float], dict[str, float]]:
+        """One epoch of Algorithm 1; advances ``iteration``."""
         cfg, a = self.cfg, self.cfg.algorithm
         n_envs = cfg.env.num_envs
         obs_np, _ = self.envs.reset(seed=derived_seeds(cfg.seed, _COLLECT, self.iteration, n=n_envs))
@@ -230,69 +185,33 @@ class VlearnTrainer:
         if successes:
             metrics["charts/success_rate"] = float(np.mean(successes))
         metrics["buffer/size"] = float(len(self.buffer))
-        t = cfg.trainer
-        if (t.eval_every and self.iteration % t.eval_every == 0) or self.iteration == t.iterations:
-            metrics.update(self.evaluate())
-        metrics["time/collect_steps_per_s"] = a.updates_per_epoch * n_envs / max(t_collect, 1e-9)
-        metrics["time/updates_per_s"] = a.updates_per_epoch / max(t_update, 1e-9)
-        return metrics
+        return metrics, {"time/collect_steps_per_s": a.updates_per_epoch * n_envs / max(t_collect, 1e-9),
+                         "time/updates_per_s": a.updates_per_epoch / max(t_update, 1e-9)}
 
     def evaluate(self) -> dict[str, float]:
         """``evaluate_policy`` with the squashed mean action (same reset seeds every call)."""
         actor = evaluation_actor(self.policy, self.envs.single_action_space, self.cfg.algorithm.squash)
         return evaluate_policy(actor, self.eval_envs, self.cfg.seed)
 
-    def train(self) -> dict[str, float]:
-        """Run until ``trainer.iterations`` epochs; returns the last epoch's metrics."""
-        return run_training(self)
-
-    # Same "best" rule as the on-policy trainer (success rate, then return).
-    is_best = record_if_best
-
     # ---------------------------------------------------------------- checkpoints
-    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        tensors = {**module_tensors("agent", self.agent), "rng/generator": self.generator.get_state(),
-                   "rng/torch": torch.get_rng_state()}
-        if self.cfg.trainer.save_buffer:
-            tensors.update(self.buffer.state_tensors("buffer"))
-        opt_tensors, groups = optimizers_tensors({name: getattr(self.agent, f"{name}_optimizer")
-                                                  for name in ("policy", "critic")})
-        tensors.update(opt_tensors)
-        meta = {"config": to_dict(self.cfg), "algorithm": "vlearn", "iteration": self.iteration,
-                "env_steps": self.env_steps, "best": self.best, "optimizer_param_groups": groups}
-        return tensors, meta
+    def checkpoint_modules(self) -> dict[str, torch.nn.Module]:
+        return {"agent": self.agent}
 
-    def save(self, path: str | Path) -> Path:
-        """Write the full training state to ``path`` (atomic)."""
-        return save_checkpoint(path, *self.state_tensors())
+    def checkpoint_optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {name: getattr(self.agent, f"{name}_optimizer") for name in ("policy", "critic")}
 
-    def load_state(self, path: str | Path) -> None:
-        """Restore the full training state from checkpoint ``path`` (written by ``save``)."""
-        path = Path(path)
-        tensors, meta = load_checkpoint(path)
-        if meta.get("algorithm") != "vlearn":
+    def extra_tensors(self) -> dict[str, torch.Tensor]:
+        return self.buffer.state_tensors("buffer") if self.cfg.trainer.save_buffer else {}
+
+    def load_extra(self, tensors: dict[str, torch.Tensor], path: Path) -> None:
+        restore_replay_buffer(self.buffer, tensors, path)
+
+    def checkpoint_meta(self) -> dict[str, Any]:
+        return {"algorithm": self.algorithm_marker}
+
+    def check_checkpoint(self, meta: dict[str, Any], path: Path) -> None:
+        if meta.get("algorithm") != self.algorithm_marker:
             raise CheckpointError(f"checkpoint {path}: not a Vlearn training checkpoint")
-        load_module("agent", self.agent, tensors, path)
-        load_optimizers(path, {name: getattr(self.agent, f"{name}_optimizer") for name in ("policy", "critic")},
-                        tensors, meta)
-        if "buffer/obs" in tensors:
-            try:
-                self.buffer.load_state_tensors(tensors, "buffer")
-            except (KeyError, ValueError) as err:
-                raise CheckpointError(f"checkpoint {path}: replay buffer does not fit ({err})") from None
-        self.generator.set_state(tensors["rng/generator"])
-        torch.set_rng_state(tensors["rng/torch"])
-        self.iteration, self.env_steps = int(meta["iteration"]), int(meta["env_steps"])
-        self.best = meta.get("best")
-
-    @classmethod
-    def from_checkpoint(cls, path: str | Path, config_edit: Optional[Callable[[dict], dict]] = None,
-                        **kwargs) -> "VlearnTrainer":
-        """A trainer resumed from ``path``, using the checkpoint's config (optionally edited)."""
-        data = checkpoint_config(path, config_edit)
-        trainer = cls(from_dict(VlearnExperimentConfig, data), **kwargs)
-        trainer.load_state(path)
-        return trainer
 
     def close(self) -> None:
         self.envs.close()
