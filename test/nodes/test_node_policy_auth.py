@@ -153,7 +153,7 @@ def test_demo_children_keep_the_key_out_of_this_process(tmp_path, monkeypatch):
     """The demo's helpers also run inside test processes (goal_switch_eval): the per-run key must
     reach the children only, never this process's environment, or every node a later test starts
     would sign its policies (a full-suite run failed that way)."""
-    from trpl_ros.cli.demo import Children
+    from trpl_ros.cli.demo_nodes import Children
 
     monkeypatch.delenv(policy_auth.ENV, raising=False)
     children = Children(tmp_path / "logs")

@@ -4,7 +4,7 @@
 
 ``evaluate_goal_switch_skill`` runs sim_node (the base task, ``box_pushing_dense``: no switch of
 its own), controller_node and planner_node in lockstep (deterministic planner, the demo's
-evaluation path ``trpl_ros.cli.demo.evaluate_through_nodes``), plus goal_switch_node, a separate
+evaluation path ``trpl_ros.cli.demo_nodes.evaluate_through_nodes``), plus goal_switch_node, a separate
 process that publishes the skill task's switch on ``task/goal`` for step 20 of every episode,
 drawn exactly as the built-in switch of ``box_pushing_goal_switch`` draws it for the same reset
 seed. The success rate is the sim's success flag at each episode's last step (the new goal).
@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trpl_ros.cli.demo import REPO_ROOT, WARMUP_EPISODES, evaluate_through_nodes
+from trpl_ros.cli.demo_nodes import REPO_ROOT, WARMUP_EPISODES, evaluate_through_nodes
 
 SHIPPED_SKILL = Path(__file__).resolve().parents[1] / "skills" / "mp3_box_pushing_goal_switch.safetensors"
 """Where the shipped MP3 replanning skill for ``box_pushing_goal_switch`` lives (when it exists)."""
