@@ -165,7 +165,7 @@ def evaluate_skill(cfg: MP3ExperimentConfig, skill: Skill, num_episodes: int, se
 
     Same episode source, recorder and rollout seed as ``MP3Trainer.evaluate`` (with the run's
     ``seed``), so a checkpoint reproduces the evaluation its run logged at that iteration.
-    Returns the ``eval/*`` metrics of ``mp3_trainer.evaluate_mean_weights``.
+    Returns the ``eval/*`` metrics of ``trainers.mp3.evaluate_mean_weights``.
     """
     pool = make_rollouts(cfg)
     try:

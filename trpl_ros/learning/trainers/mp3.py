@@ -179,10 +179,6 @@ class MPEpisodesTrainer(TrainerBase):
             close()
 
 
-MPEpisodesMixin = MPEpisodesTrainer
-"""The former name of ``MPEpisodesTrainer``."""
-
-
 class MP3Trainer(MPEpisodesTrainer):
     """Owns the MP, networks, optimizers, RNG and the episode source of one MP3 run.
 

@@ -157,7 +157,7 @@ class MP3VlearnTrainer(MPEpisodesTrainer):
     ----------
     cfg : MP3VlearnExperimentConfig
     make_rollouts : callable
-        ``make_rollouts(cfg) -> episode source`` with ``task`` and ``run`` (``mp3_trainer``'s
+        ``make_rollouts(cfg) -> episode source`` with ``task`` and ``run`` (``trainers.mp3``'s
         module docstring); the learner node's topic mode passes one that only has ``task``.
     callbacks, default_callbacks, recorder
         As ``MP3Trainer``.
@@ -219,7 +219,7 @@ class MP3VlearnTrainer(MPEpisodesTrainer):
 
     # ---------------------------------------------------------------- skill and checkpoints
     def skill_meta(self) -> dict:
-        """``MPEpisodesMixin.skill_meta`` plus the LayerNorm flag the planner rebuilds the policy with."""
+        """``MPEpisodesTrainer.skill_meta`` plus the LayerNorm flag the planner rebuilds the policy with."""
         meta = super().skill_meta()
         meta["policy"]["layer_norm"] = bool(self.cfg.algorithm.layer_norm)
         return meta
