@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from trpl_ros.cli.demo import _gl_env
+from trpl_ros.cli.demo_artifacts import _gl_env
 from trpl_ros.cli.render_scene import render_model
 from trpl_ros.robot.models import load_models
 
