@@ -5,7 +5,8 @@ paused at step 0 of episode 0, controller_node with ``require_trajectory``, plan
 policy key and no policy), learner_node in topic mode (root namespace) and goal_switch_node alone
 in ``/fzg``. Each hypothesis example publishes one malformed message (wrong array sizes, NaN/inf,
 unknown, duplicate or shuffled joint names, out-of-order and negative stamps, empty and huge
-arrays, random bytes on ``learner/episodes`` and ``learner/policy``, bad service parameters) and
+arrays, random bytes on ``learner/episodes`` and ``learner/policy``, bad service parameters; and
+a sim_node in realtime mode in ``/fzr`` for the commands there) and
 then reads the receiving nodes' ``~/stats`` until the refusal is counted: exactly one more for
 that endpoint, and the state the node reports unchanged. Afterwards the fuzzed nodes run a
 normal episode together (a signed policy, sim -> controller -> planner -> learner), and the
@@ -50,11 +51,14 @@ from trpl_ros.sim.tasks import make_task
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(400)]
 
 TASK = "box_pushing_dense"
-NS, GNS = "/fz", "/fzg"
+NS, GNS, RNS = "/fz", "/fzg", "/fzr"
 EXAMPLES = int(os.environ.get("TRPL_FUZZ_EXAMPLES", "60"))
 NAMES = list(joint_names())
 DT_NS = make_task(TASK, horizon=HORIZON).control_dt_ns
 CONTEXT_DIM = make_task(TASK, horizon=HORIZON).context_dim
+# The realtime sim's command in force answers step 5 of episode 0: soon older than the watchdog's
+# limit, so the sim holds the arm (safe hold) and nothing else moves it.
+RT_STAMP_NS = 5 * DT_NS
 CTRL_LAST_NS = 10 * convert.NS_PER_S   # the controller's newest state (episode 0) before the fuzz
 
 # What a refusal line on an endpoint starts with (the sim's parameter refusals name the parameter).
@@ -587,13 +591,15 @@ def test_fuzz_every_subscribed_topic_and_service(spawn, python, probe, tmp_path,
                                                      rollouts="topic", out_dir=str(tmp_path / "run"), iterations=100,
                                                      on_done="stay")),
         f"{GNS}/goal_switch_node": spawn("goal", *node_cmd(python, "goal_switch_node", __ns=GNS)),
+        f"{RNS}/sim_node": spawn("simrt", *node_cmd(python, "sim_node", task=TASK, mode="realtime",
+                                                     task_overrides={"horizon": 10**6}, __ns=RNS)),
     }
-    sim, ctrl, planner, learner, goal = procs.values()
+    sim, ctrl, planner, learner, goal, simrt = procs.values()
     p = probe()
     wait_ready(*procs.values(), timeout_s=90.0)
     t0 = time.monotonic()
     fz = Fuzzer(p, procs)
-    S, C, P, L, G = procs
+    S, C, P, L, G, R = procs
     p.call(f"{NS}/sim/pause", SetBool.Request(data=True), srv_type=SetBool)
     # The learner's own policy (unsigned: the learner has no key) is refused by the planner once.
     assert p.spin_until(lambda: fz.stats(P)["policy_counts"]["unsigned"] == 1, 30.0), planner.log()
@@ -710,6 +716,50 @@ def test_fuzz_every_subscribed_topic_and_service(spawn, python, probe, tmp_path,
         fz.expect_refused(S, "sim/step", kind)
 
     fuzz_step()
+
+    # sim_node in realtime: the command in force is what a refused one must not change ---------
+    pub_rt = fz.publisher(f"{RNS}/joint_commands", "joint_commands")
+    pub_rt_eff = fz.publisher(f"{RNS}/effort_controller/commands", "effort_controller/commands")
+    pub_rt.publish(convert.make_joint_state(RT_STAMP_NS, 0, NAMES, effort=np.full(7, 0.5)))
+    assert p.spin_until(lambda: fz.stats(R)["state"]["command"]["answers_ns"] == RT_STAMP_NS, 20.0), simrt.log()
+    fz.baseline(R)
+
+    def command_in_force(state):  # the realtime sim steps on: only its command must stay
+        return state["episode"], state["command"]
+
+    def rt_order(draw):  # older than the command in force, or another episode
+        return draw(st.one_of(st.tuples(st.just(0), st.integers(0, RT_STAMP_NS - 1)),
+                              st.tuples(st.integers(1, 10**9), st.integers(0, 10**15))))
+
+    @run
+    @given(bad_joint_message(("effort",), 0, RT_STAMP_NS + DT_NS, rt_order))
+    def fuzz_rt_commands(case):
+        kind, msg = case
+        fz.count("joint_commands", R, kind)
+        pub_rt.publish(msg)
+        fz.expect_refused(R, "joint_commands", kind, command_in_force)
+
+    fuzz_rt_commands()
+
+    @run
+    @given(st.data())
+    def fuzz_rt_command_stamps(data):
+        episode, stamp_ns = rt_order(data.draw)
+        fz.count("joint_commands", R, "order")
+        pub_rt.publish(convert.make_joint_state(stamp_ns, episode, NAMES, effort=np.zeros(7)))
+        fz.expect_refused(R, "joint_commands", "order", command_in_force)
+
+    fuzz_rt_command_stamps()
+
+    @run
+    @given(bad_effort_array().filter(lambda case: case[0] != "valid_but_lockstep"))
+    def fuzz_rt_efforts(case):
+        kind, msg = case
+        fz.count("effort_controller/commands", R, kind)
+        pub_rt_eff.publish(msg)
+        fz.expect_refused(R, "effort_controller/commands", kind, command_in_force)
+
+    fuzz_rt_efforts()
 
     # controller_node and planner_node: joint_states reaches both ----------------------------
     def states_order(draw):  # behind the controller's newest state (episode 0, 10 s); negative stamps too
@@ -852,7 +902,7 @@ def test_fuzz_every_subscribed_topic_and_service(spawn, python, probe, tmp_path,
 
     # Nothing else moved, every node is up -------------------------------------------------------
     for node in procs:
-        fz.expect_unchanged(node, _without_fuzz_sources if node == L else None)
+        fz.expect_unchanged(node, {L: _without_fuzz_sources, R: command_in_force}.get(node))
     assert all(proc.alive() for proc in procs.values())
 
     # A normal episode with the fuzzed nodes: a signed policy; sim -> controller -> planner -> learner.
@@ -874,7 +924,7 @@ def test_fuzz_every_subscribed_topic_and_service(spawn, python, probe, tmp_path,
         proc.stop(10.0)
         logs[node] = proc.log_path.read_text(errors="replace")
     prefixes = {S: "sim_node stats:", C: "controller_node stats:", P: "planner_node stats:", L: "learner_node stats:",
-                G: "goal_switch_node stats:"}
+                G: "goal_switch_node stats:", R: "sim_node stats:"}
     printed = {node: _stats_line(logs[node], prefix)["refused"] for node, prefix in prefixes.items()}
     printed[S]["sim/reset"] = printed[S].get("sim/reset", 0) + printed[S].pop("sim/set_parameters", 0)
     printed[P]["learner/policy"] -= 1  # the learner's own unsigned policy, before the fuzz

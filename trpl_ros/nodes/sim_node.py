@@ -166,7 +166,10 @@ class SimNode(Node):
             "held": self.held is not None, "awaiting_goal": self.awaiting_goal, "return": self.episode_return,
             "q": q.tolist(), "qd": qd.tolist(),
             # (before the first sim/reset the sim has no goal schedule, so no observation)
-            "observation": np.asarray(self.sim.observation()).tolist() if self.episode >= 0 else None}}
+            "observation": np.asarray(self.sim.observation()).tolist() if self.episode >= 0 else None,
+            # realtime: the command in force (what a refused command must leave alone)
+            "command": {"answers_ns": self.cmd_answers_ns, "order": self.cmd_order.last,
+                        "tau": None if self.cmd_tau is None else np.asarray(self.cmd_tau).tolist()}}}
 
     # ---- episodes ------------------------------------------------------------------------
 
