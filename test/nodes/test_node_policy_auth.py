@@ -125,7 +125,8 @@ def test_planner_with_a_key_refuses_unsigned_and_wrongly_signed_policies(spawn, 
     files = {}
     for name, version, data in (("unsigned", 5, lambda p: p),
                                 ("wrong", 6, lambda p: policy_auth.sign(p, b"not the stack's key!")),
-                                ("signed", 7, lambda p: policy_auth.sign(p, key))):
+                                ("signed", 7, lambda p: policy_auth.sign(p, key)),
+                                ("older", 4, lambda p: policy_auth.sign(p, key))):
         files[name] = tmp_path / f"{name}.bin"
         files[name].write_bytes(data(_payload(ckpt, version)))
 
@@ -139,13 +140,17 @@ def test_planner_with_a_key_refuses_unsigned_and_wrongly_signed_policies(spawn, 
     assert planner.wait_for_log("signature does not match the stack's key; policy refused", 15.0), planner.log()
     _publish(ros_env, repo_root, files["signed"])
     assert planner.wait_for_log("policy version 7 loaded from learner/policy", 30.0), planner.log()
+    # Correctly signed but older than the one installed: versions only go up at the planner.
+    _publish(ros_env, repo_root, files["older"])
+    assert planner.wait_for_log("learner/policy: version 4 is older than version 7 held; policy refused", 15.0), \
+        planner.log()
 
     assert planner.stop() is not None
     log = planner.log_path.read_text(errors="replace")
-    assert "policy version 5" not in log and "policy version 6" not in log, log
-    assert log.count("policy refused") == 2, log
+    assert "policy version 5" not in log and "policy version 6" not in log and "policy version 4" not in log, log
+    assert log.count("policy refused") == 3, log
     counts = json.loads(log.split("planner_node policy counts: ", 1)[1].splitlines()[0])
-    assert counts == {"accepted": 1, "unsigned": 1, "bad_signature": 1, "invalid": 0}, log
+    assert counts == {"accepted": 1, "older": 1, "unsigned": 1, "bad_signature": 1, "invalid": 0}, log
     assert key.decode() not in log and str(key_file) not in log, "the key or its path was logged"
 
 

@@ -81,7 +81,8 @@ class PlannerNode(Node):
         self.version = -1
         self.pending_policy: tuple | None = None  # (skill, task, version) checked, waiting for the episode's end
         self.policy_key = policy_auth.load_key(self.p["policy_key_file"])
-        self.policy_counts = {"accepted": 0, policy_auth.UNSIGNED: 0, policy_auth.BAD_SIGNATURE: 0, "invalid": 0}
+        self.policy_counts = {"accepted": 0, "older": 0, policy_auth.UNSIGNED: 0, policy_auth.BAD_SIGNATURE: 0,
+                              "invalid": 0}
         self.refused = common.Refusals()
         self.index = 0                # episodes started by this planner
         self.sequence = 0             # records published
@@ -158,6 +159,16 @@ class PlannerNode(Node):
             self.refused.add("learner/policy")
             self.warn(f"learner/policy: {type(err).__name__}: {str(err)[:200]}; policy ignored, keeping "
                       f"version {self.version}")
+            return
+        newest = self.pending_policy[2] if self.pending_policy is not None else self.version
+        if version < newest:
+            # A learner only goes forward (a resumed one publishes its checkpoint's version, which
+            # is at least what it had published). An older version is a late delivery of a dead
+            # learner's history (seen after a kill -9 and resume), never an update.
+            self.policy_counts["older"] += 1
+            self.refused.add("learner/policy")
+            self.warn("policy_older", f"learner/policy: version {version} is older than version {newest} held; "
+                      "policy refused (a learner started from an older checkpoint needs its planners restarted)")
             return
         self.policy_counts["accepted"] += 1
         if self.busy:
