@@ -174,6 +174,8 @@ class PlannerNode(Node):
         if self.busy:
             self.pending_policy = (skill, task, version)  # hot reload between episodes, never mid-episode
             return
+        # Installed now, between episodes: one held for the episode's end is older, so it goes.
+        self.pending_policy = None
         self._install(skill, task, "learner/policy", version)
 
     # ---- episodes ------------------------------------------------------------------------
