@@ -307,7 +307,8 @@ def test_learner_killed_mid_training_resumes_versions_in_order_and_counts_each_r
     assert learner2.wait_for_log("ledger resumed from", 60.0), learner2.log()
     seq_at_restart = planner_sequence()
     it_saved = saved["iteration"]
-    assert p.spin_until(lambda: metrics()[-1]["iteration"] >= it_saved + 3, 90.0), learner2.log()
+    assert p.spin_until(lambda: metrics()[-1]["iteration"] >= it_saved + 3, 90.0), \
+        learner2.log()[-3000:] + planner.log()[-6000:]
     t_on = time.monotonic()
     p.spin_for(0.3)
     final = metrics()[-1]
