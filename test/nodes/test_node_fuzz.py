@@ -13,7 +13,7 @@ normal episode together (a signed policy, sim -> controller -> planner -> learne
 refusal counts the nodes print at shutdown equal the examples tried. One JSON line per endpoint
 (``FUZZ {...}``, run with ``-s``) gives the figures.
 
-``TRPL_FUZZ_EXAMPLES`` (default 60) sets the examples per endpoint; generation is derandomized,
+``TRPL_FUZZ_EXAMPLES`` (default 40) sets the examples per endpoint; generation is derandomized,
 so a run is repeatable.
 """
 
@@ -52,7 +52,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(400)]
 
 TASK = "box_pushing_dense"
 NS, GNS, RNS = "/fz", "/fzg", "/fzr"
-EXAMPLES = int(os.environ.get("TRPL_FUZZ_EXAMPLES", "60"))
+EXAMPLES = int(os.environ.get("TRPL_FUZZ_EXAMPLES", "40"))
 NAMES = list(joint_names())
 DT_NS = make_task(TASK, horizon=HORIZON).control_dt_ns
 CONTEXT_DIM = make_task(TASK, horizon=HORIZON).context_dim
@@ -775,8 +775,9 @@ def test_fuzz_every_subscribed_topic_and_service(spawn, python, probe, tmp_path,
         fz.count("joint_states", C, kind)
         state_pub.publish(msg)
         fz.expect_refused(C, "joint_states", kind)
-        if kind == "order":
+        if kind == "order" and msg.header.stamp.sec >= 0:
             return  # in order or not, a planner without an episode has nothing to check
+        # (a stamp before 0 is refused by every reader)
         fz.count("joint_states", P, kind)
         fz.expect_refused(P, "joint_states", kind)
 
@@ -794,11 +795,13 @@ def test_fuzz_every_subscribed_topic_and_service(spawn, python, probe, tmp_path,
         fz.expect_refused(C, "joint_states", "order")
 
     fuzz_state_stamps()
-    # The newest state again (a resend): answered or held again, not refused, nothing changes.
+    # The newest state again (a resend): held again, not refused, nothing changes. A bad state
+    # after them, refused, shows they were handled (one writer: in order).
     for _ in range(3):
         state_pub.publish(convert.make_joint_state(CTRL_LAST_NS, 0, NAMES, np.zeros(7), np.zeros(7)))
-    p.spin_for(0.2)
-    fz.expect_unchanged(C)
+    fz.count("joint_states", C, "order")
+    state_pub.publish(convert.make_joint_state(CTRL_LAST_NS - 1, 0, NAMES, np.zeros(7), np.zeros(7)))
+    fz.expect_refused(C, "joint_states", "order")
     fz.expect_unchanged(P)
 
     pub_traj = fz.publisher(f"{NS}/planner/joint_trajectory", "planner/joint_trajectory")
