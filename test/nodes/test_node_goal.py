@@ -225,7 +225,8 @@ def test_await_goal_holds_step_0_until_a_goal_is_applied_and_times_out_with_one_
             "its drawn goal")
     assert sim.wait_for_log(line, 10.0), sim.log()
     assert p.spin_until(lambda: ended(second), 30.0), sim.log()
-    assert sorted(steps_seen(second))[-1] == horizon - 1
+    # The last observations travel on their own topic: the final reward can be taken first.
+    assert p.spin_until(lambda: max(steps_seen(second)) == horizon - 1, 5.0), sorted(steps_seen(second))
 
     sim.stop()
     log = sim.log_path.read_text()
