@@ -21,9 +21,15 @@ def publisher(node: Node, name: str, topic: str | None = None):
     return node.create_publisher(ep.msg_class(), topic or ep.name, ep.qos.profile())
 
 
-def subscription(node: Node, name: str, callback, topic: str | None = None):
+def subscription(node: Node, name: str, callback, topic: str | None = None, depth: int | None = None):
+    """A subscription for contract endpoint ``name`` with the contract's QoS; ``depth`` deepens the
+    reader's history for a node that must see every message even when its executor lags (with
+    keep_last, a full reader history overwrites its oldest unread message)."""
     ep = endpoint(name)
-    return node.create_subscription(ep.msg_class(), topic or ep.name, callback, ep.qos.profile())
+    qos = ep.qos.profile()
+    if depth is not None:
+        qos.depth = max(int(depth), qos.depth)
+    return node.create_subscription(ep.msg_class(), topic or ep.name, callback, qos)
 
 
 def learner_topic(learner_ns: str, name: str) -> str:

@@ -54,7 +54,9 @@ class GoalSwitchNode(Node):
         self.dt_ns = int(self.task.control_dt_ns)
         self.warn = convert.ThrottledLog(self.get_logger().warning)
         self.pub_goal = common.publisher(self, "task/goal")
-        self.sub_obs = common.subscription(self, "task/observation", self.on_obs)
+        # Every observation, also when this process lags: the switch step's one is checked (on_time /
+        # late), and the contract's depth 10 lost it under load (one warm-up episode in a CI run).
+        self.sub_obs = common.subscription(self, "task/observation", self.on_obs, depth=1000)
         self.cli_params = self.create_client(GetParameters, f"{self.p['sim_node']}/get_parameters")
         self.episode = -1            # the sim episode whose goal is handled
         self.sent: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # {sim episode: goal published}, latest only
