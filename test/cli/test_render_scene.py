@@ -70,11 +70,13 @@ def test_the_video_shows_a_lit_scene(tmp_path, repo_root):
     box = np.tile([0.4, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0], (10, 1))
     np.savez(frames, q=q, goal=np.array([0.5, -0.1, 0.0]), box_pose=box)
     out = tmp_path / "episode.gif"
+    env = _gl_env()
+    if "MUJOCO_GL" not in env and not env.get("DISPLAY"):
+        pytest.skip("no EGL, OSMesa or display on this machine: nothing to render with")
     run = subprocess.run([sys.executable, "-m", "trpl_ros.cli.artifacts", "video", str(frames), "box_pushing_dense",
-                          json.dumps({}), str(out)], env=_gl_env(), cwd=repo_root, capture_output=True, text=True,
+                          json.dumps({}), str(out)], env=env, cwd=repo_root, capture_output=True, text=True,
                          timeout=120)
-    if run.returncode == 3:
-        pytest.skip(f"no offscreen OpenGL here: {run.stdout.strip()}")
+    # A GL library exists, so "rendering unavailable" (exit 3) is a failure here, not a skip.
     assert run.returncode == 0, run.stdout + run.stderr
     image = np.asarray(imageio.mimread(out)[0], dtype=float)
     assert image.shape == (360, 480, 3)
