@@ -21,14 +21,11 @@ from functools import lru_cache
 import numpy as np
 import pinocchio
 
-from trpl_ros.robot.panda import WORLD_FRAME
+from trpl_ros.robot.panda import BOX_HALF_M, WORLD_FRAME
 from trpl_ros.robot.urdf import panda_urdf
 
 TRANSIENT_LOCAL_TOPICS = ("robot_description", "tf_static")
 """Topics a late-joining viewer must still get: offered with durability transient_local."""
-
-BOX_HALF_M = (0.05, 0.05, 0.01)
-"""Half sizes of the box base plate and of the goal marker (assets/box_pushing.xml)."""
 
 
 @lru_cache(maxsize=1)

@@ -22,6 +22,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from trpl_ros.robot.panda import BOX_HALF_M
+
 NS_PER_S = 1_000_000_000
 
 
@@ -290,10 +292,6 @@ def make_goal_pose(position, quaternion, frame_id: str, stamp_ns: int = 0) -> Po
     o = msg.pose.orientation
     o.w, o.x, o.y, o.z = qw, qx, qy, qz
     return msg
-
-
-BOX_HALF_M = (0.05, 0.05, 0.01)
-"""Half sizes of the box base plate and of its goal marker (robot/assets/box_pushing.xml)."""
 
 
 def make_scene_markers(stamp_ns: int, frame_id: str, goal_pos, goal_quat=None, box_pos=None, box_quat=None,

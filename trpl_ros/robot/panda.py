@@ -42,6 +42,8 @@ WORLD_FRAME = "world"
 sent to the sim (``task/goal``) must carry."""
 
 ROD_TIP_SITE = "rod_tip"
+BOX_HALF_M = (0.05, 0.05, 0.01)
+"""Half sizes (m) of the box's base plate in assets/box_pushing.xml (the goal marker has the same)."""
 """Name of the rod-tip site in MuJoCo and of the matching frame in Pinocchio."""
 
 TIMESTEP_S = 0.002
