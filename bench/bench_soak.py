@@ -36,23 +36,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from trpl_ros.nodes.common import ros_args  # noqa: E402
+
 HORIZON = 20
 LEARNER_OVERRIDES = [f"task.overrides={{horizon: {HORIZON}}}", "task.replan_every=10", "task.num_workers=0",
                      "trainer.samples_per_iteration=4", "algorithm.epochs=2", "algorithm.value_epochs=2",
                      "trainer.tensorboard=false", "trainer.progress_bar=false", "trainer.checkpoint_every=10"]
 STACKS = ("/env0", "/env1")
-
-
-def ros_args(**params) -> list[str]:
-    out = ["--ros-args"]
-    for key, value in params.items():
-        if key == "__ns":
-            out += ["-r", f"__ns:={value}"]
-            continue
-        text = json.dumps(value) if isinstance(value, (list, dict, str)) else (
-            str(value).lower() if isinstance(value, bool) else str(value))
-        out += ["-p", f"{key}:={text}"]
-    return out
 
 
 def rss_mb(pid: int) -> float:

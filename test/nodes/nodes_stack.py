@@ -5,19 +5,7 @@ from __future__ import annotations
 
 import json
 
-
-def ros_args(**params) -> list[str]:
-    """``--ros-args -p k:=v ...`` for a node command line (lists and strings as YAML)."""
-
-    out = ["--ros-args"]
-    for key, value in params.items():
-        if key == "__ns":
-            out += ["-r", f"__ns:={value}"]
-            continue
-        text = json.dumps(value) if isinstance(value, (list, dict, str)) else (
-            str(value).lower() if isinstance(value, bool) else str(value))
-        out += ["-p", f"{key}:={text}"]
-    return out
+from trpl_ros.nodes.common import ros_args  # noqa: F401  (test_node_divergence imports it from here)
 
 
 def node_cmd(python: str, node: str, **params) -> list[str]:

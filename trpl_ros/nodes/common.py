@@ -14,6 +14,20 @@ from std_srvs.srv import Trigger
 from trpl_ros.nodes.contract import endpoint
 
 
+def ros_args(**params) -> list[str]:
+    """``--ros-args -p k:=v ...`` for a node command line (lists, dicts and strings as YAML/JSON,
+    booleans as ``true``/``false``; ``__ns`` becomes the namespace remap)."""
+    out = ["--ros-args"]
+    for key, value in params.items():
+        if key == "__ns":
+            out += ["-r", f"__ns:={value}"]
+            continue
+        text = json.dumps(value) if isinstance(value, (list, dict, str)) else (
+            str(value).lower() if isinstance(value, bool) else str(value))
+        out += ["-p", f"{key}:={text}"]
+    return out
+
+
 def publisher(node: Node, name: str, topic: str | None = None):
     """A publisher for contract endpoint ``name`` (relative, so the node's namespace applies);
     ``topic`` overrides the name (e.g. absolute), keeping the contract's type and QoS."""
