@@ -742,24 +742,12 @@ class SimNode(Node):
             k, out.reward, bool(out.terminated), bool(out.truncated), bool(info.get("success", False)), diverged,
             None if metrics is None else metrics.final_position_error_m,
             None if metrics is None else metrics.final_rotation_error_rad)
-        if diverged:
-            self.stats["diverged"] += 1
-            self.get_logger().error(
-                f"sim diverged in episode {self.episode} at step {k} ({info.get('diverged_reason', 'NaN/inf or MuJoCo warning')}); "
-                "episode ended with diverged = 1, physics reset to the episode start")
-            self.sim.reset(context=self.episode_context, rng=self.rng)
         if self.segment_feed:
             self.reward_batch.append(reward)
         if done:
-            if self.segment_feed:
-                self._send_rewards()
-            else:
+            if not self.segment_feed:
                 self._publish_reward(REWARD.encode(self.episode, reward))
-            self.active = False
-            if self.p["log_episodes"]:
-                self.get_logger().info(
-                    f"episode {self.episode} over after {k + 1} steps: return {self.episode_return:.6g}"
-                    f"{', diverged' if diverged else ''}")
+            self._end_episode(k + 1, diverged, info.get("diverged_reason"))
             if self.driver:
                 # The hold goes on in the episode's time, so each listener's stamps keep increasing.
                 self.hold_k = k + 1
@@ -805,19 +793,27 @@ class SimNode(Node):
             self.reward_batch.append(StepReward(
                 k0 + j, float(r), end and diverged, end and truncated, bool(end and metrics.success), end and diverged,
                 metrics.final_position_error_m if end else None, metrics.final_rotation_error_rad if end else None))
+        if done:
+            self._end_episode(k1, diverged)
+
+    def _end_episode(self, steps: int, diverged: bool, reason: str | None = None) -> None:
+        """The episode ended after ``steps`` steps: a divergence is counted, reported (with the
+        physics' reason where it gave one) and the physics reset to the episode's start; the
+        batched rewards go out (planner_feed segment); the episode stops answering."""
         if diverged:
             self.stats["diverged"] += 1
             self.get_logger().error(
-                f"sim diverged in episode {self.episode} at step {k1 - 1}; episode ended with diverged = 1, "
-                "physics reset to the episode start")
+                f"sim diverged in episode {self.episode} at step {steps - 1} "
+                f"({reason or 'NaN/inf or MuJoCo warning'}); "
+                "episode ended with diverged = 1, physics reset to the episode start")
             self.sim.reset(context=self.episode_context, rng=self.rng)
-        if done:
+        if self.segment_feed:
             self._send_rewards()
-            self.active = False
-            if self.p["log_episodes"]:
-                self.get_logger().info(
-                    f"episode {self.episode} over after {k1} steps: return {self.episode_return:.6g}"
-                    f"{', diverged' if diverged else ''}")
+        self.active = False
+        if self.p["log_episodes"]:
+            self.get_logger().info(
+                f"episode {self.episode} over after {steps} steps: return {self.episode_return:.6g}"
+                f"{', diverged' if diverged else ''}")
 
     def _feed_planner(self) -> None:
         """planner_feed segment, waiting at step k for a segment: the rewards since the last feed,
