@@ -82,6 +82,26 @@ def test_trajectory_round_trip_exact_and_validation():
         convert.read_trajectory(msg, "planner/joint_trajectory", NAMES)
 
 
+def test_trajectory_read_after_the_wire_reorders_and_names_the_bad_point():
+    # What a subscriber holds: the deserialized message (array('d') fields), names permuted.
+    from rclpy.serialization import deserialize_message, serialize_message
+    from trajectory_msgs.msg import JointTrajectory
+
+    perm = [3, 0, 6, 1, 5, 2, 4]
+    times = np.arange(26, dtype=np.int64) * 10_000_000 + 7
+    pos = np.random.default_rng(2).normal(size=(26, 7))
+    vel = np.random.default_rng(3).normal(size=(26, 7))
+    sent = convert.make_trajectory(times, pos[:, perm], vel[:, perm], 1, [NAMES[i] for i in perm])
+    msg = deserialize_message(serialize_message(sent), JointTrajectory)
+    seg = convert.read_trajectory(msg, "planner/joint_trajectory", NAMES)
+    np.testing.assert_array_equal(seg.positions, pos)
+    np.testing.assert_array_equal(seg.velocities, vel)
+    assert seg.positions.flags.writeable and seg.velocities.flags.c_contiguous
+    msg.points[17].positions[4] = float("nan")  # sent column 4 = panda_joint6 (perm[4] = 5)
+    with pytest.raises(convert.Rejected, match=r"non-finite positions at point 17 \(NaN/inf\) for \['panda_joint6'\]"):
+        convert.read_trajectory(msg, "planner/joint_trajectory", NAMES)
+
+
 def test_tagged_array_and_stamp_order():
     msg = convert.make_tagged_array("episode:3/step:12", [1.0, 2.0])
     assert convert.read_tagged_array(msg, "task/reward", "ignored", size=2)[:2] == (3, 12)

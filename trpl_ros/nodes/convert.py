@@ -258,11 +258,27 @@ def read_trajectory(msg: JointTrajectory, topic: str, expected_names,
         raise Rejected(
             f"{topic}: time_from_start must start at 0 and increase strictly, got "
             f"{offsets[:4].tolist()}... ns; {action}")
-    pos = np.stack([joint_vector(p.positions, order, f"positions at point {i}", topic, expected_names, action)
-                    for i, p in enumerate(msg.points)])
-    vel = np.stack([joint_vector(p.velocities, order, f"velocities at point {i}", topic, expected_names, action)
-                    for i, p in enumerate(msg.points)])
+    pos = _knot_matrix(msg.points, "positions", order, topic, expected_names, action)
+    vel = _knot_matrix(msg.points, "velocities", order, topic, expected_names, action)
     return Segment(episode, start + offsets, pos, vel)
+
+
+def _knot_matrix(points, field: str, order, topic: str, expected_names, action: str) -> np.ndarray:
+    """``field`` of every trajectory point as float64 [knots, dof] in contract order.
+
+    A received message holds each point's values as array('d'): one buffer join and one
+    finiteness check cover all points (the sim reads a trajectory per segment, and the
+    per-point checks were its largest cost after the physics). Anything else, or a bad value,
+    goes through ``joint_vector`` point by point, whose messages name the point."""
+    rows = [getattr(p, field) for p in points]
+    n = len(expected_names)
+    if all(isinstance(r, array.array) and r.typecode == "d" and len(r) == n for r in rows):
+        arr = np.frombuffer(b"".join(rows), dtype=np.float64).reshape(len(rows), n)
+        arr = np.ascontiguousarray(arr[:, order]) if order is not None else arr.copy()
+        if np.isfinite(arr).all():
+            return arr
+    return np.stack([joint_vector(r, order, f"{field} at point {i}", topic, expected_names, action)
+                     for i, r in enumerate(rows)])
 
 
 def make_tagged_array(label: str, data) -> Float64MultiArray:
