@@ -72,6 +72,26 @@ def test_a_reward_batch_round_trips_and_is_task_rewards_values_in_order():
     assert REWARDS.decode(REWARDS.encode(1, one), "") == (1, one)
 
 
+def test_reward_batches_decode_as_record_by_record():
+    # The batch codec reads a segment's records as one table; each record must be what
+    # REWARD.unpack makes of its slice: types, flags from any non-zero value, the final errors.
+    rng = np.random.default_rng(5)
+    flags = rng.choice([0.0, 1.0, 2.0, -1.0], size=(25, 4))
+    flags[:-1, [0, 1, 3]] = 0.0  # only the last record may end the episode
+    data = np.column_stack([np.arange(40, 65), rng.normal(size=25), flags]).ravel()
+    for extra in ([], [0.03, 0.4]):
+        values = np.concatenate([data, extra])
+        _, got = REWARDS.decode(convert.make_tagged_array("episode:2/step:40", values), "ignored")
+        want = [REWARD.unpack(values[6 * i:6 * (i + 1) + (len(extra) if i == 24 else 0)], "ignored") for i in range(25)]
+        assert got == want
+        assert [type(v) for v in dataclasses.astuple(got[-1])][:6] == [int, float, bool, bool, bool, bool]
+        assert (got[-1].final_position_error_m, got[-1].final_rotation_error_rad) == ((0.03, 0.4) if extra else (None, None))
+        np.testing.assert_array_equal(REWARDS.encode(2, got).data, [float(v) for r in got for v in REWARD.pack(r)])
+    with pytest.raises(convert.Rejected, match=r"task/reward: step = 8.5 is not a whole number; ignored"):
+        REWARDS.decode(convert.make_tagged_array("episode:1/step:7", [7, 0.5, 0, 0, 0, 0, 8.5, 0.5, 0, 0, 0, 0]),
+                       "ignored")
+
+
 def test_malformed_reward_batches_are_rejected_with_what_is_wrong():
     six = [7, 0.5, 0, 0, 0, 0]
     with pytest.raises(convert.Rejected, match=r"task/rewards: 15 values is not 6 per step \(plus 2 after the "

@@ -185,11 +185,47 @@ class RewardBatchCodec:
 
     topic = "task/rewards"
 
+    def __init__(self):
+        # The per-step values as one [n, per_step] table (a segment's 25 records at once, not 25
+        # ``REWARD.pack`` / ``unpack`` calls): task/reward's layout is scalars, the last-step
+        # ones trailing. Any other layout, or values the table cannot hold, take the generic path.
+        head = REWARD.fields[:REWARD.min_size]
+        self._table = (all(f.type != "array" and not f.last_step for f in head)
+                       and all(f.last_step and f.type != "array" for f in REWARD.fields[REWARD.min_size:]))
+        self._head = [f.name for f in head]
+        self._tail = [f.name for f in REWARD.fields[REWARD.min_size:]]
+        self._casts = [int if f.type == "int" else bool if f.type == "bool" else float for f in head]
+        self._whole = [i for i, f in enumerate(head) if f.type == "int"]
+
     def encode(self, episode: int, rewards: list[StepReward]) -> Float64MultiArray:
         if not rewards:
             raise ValueError("task/rewards: no rewards to send")
         return convert.make_tagged_array(f"{convert.episode_tag(episode)}/step:{int(rewards[0].step)}",
-                                         np.concatenate([REWARD.pack(r) for r in rewards]))
+                                         self._pack(rewards))
+
+    def _pack(self, rewards: list[StepReward]) -> np.ndarray:
+        """The values of ``rewards`` in order: what ``REWARD.pack`` gives record by record."""
+        tail = [getattr(rewards[-1], name) for name in self._tail]
+        tail_ok = all(v is None for v in tail) or all(v is not None for v in tail)
+        if not (self._table and tail_ok
+                and all(getattr(r, name) is None for r in rewards[:-1] for name in self._tail)):
+            return np.concatenate([REWARD.pack(r) for r in rewards])
+        rows = np.array([[getattr(r, name) for name in self._head] for r in rewards], dtype=np.float64).ravel()
+        return rows if tail[0] is None else np.concatenate([rows, np.array(tail, dtype=np.float64)])
+
+    def _unpack(self, data: np.ndarray, n: int, extra: int, action: str) -> list[StepReward]:
+        """``n`` records from ``data`` (``extra`` trailing last-step values): ``REWARD.unpack``'s
+        records, its errors where a value is not what its field holds."""
+        per_step = REWARD.min_size
+        rows = data[:n * per_step].reshape(n, per_step)
+        if not self._table or not np.all(rows[:, self._whole] == np.floor(rows[:, self._whole])):
+            return [REWARD.unpack(data[per_step * i:per_step * (i + 1) + (extra if i == n - 1 else 0)], action)
+                    for i in range(n)]
+        casts = self._casts
+        out = [StepReward(*[cast(v) for cast, v in zip(casts, row)]) for row in rows.tolist()]
+        if extra:
+            out[-1] = dataclasses.replace(out[-1], **dict(zip(self._tail, data[n * per_step:].tolist())))
+        return out
 
     def decode(self, msg, action: str) -> tuple[int, list[StepReward]]:
         """(episode, records); raises ``convert.Rejected`` saying what is wrong."""
@@ -199,8 +235,7 @@ class RewardBatchCodec:
         if extra not in (0, len(REWARD.fields) - per_step):
             raise convert.Rejected(f"{self.topic}: {data.size} values is not {per_step} per step (plus "
                                    f"{len(REWARD.fields) - per_step} after the episode's last); {action}")
-        rewards = [REWARD.unpack(data[per_step * i:per_step * (i + 1) + (extra if i == n - 1 else 0)], action)
-                   for i in range(n)]
+        rewards = self._unpack(data, n, extra, action)
         for i, r in enumerate(rewards):
             if r.step != k0 + i:
                 raise convert.Rejected(f"{self.topic}: record {i} is step {r.step}, expected {k0 + i} (label "
