@@ -109,7 +109,6 @@ from std_msgs.msg import String
 
 from trpl_ros.control import PDGravityController
 from trpl_ros.control.gains import select_gains
-from trpl_ros.control.timing import ns_to_s
 from trpl_ros.nodes import common, convert, tracking
 from trpl_ros.nodes.contract import joint_names
 from trpl_ros.nodes.task_codec import OBSERVATION, REWARD, REWARDS, StepReward, TaskObservation
@@ -773,10 +772,11 @@ class SimNode(Node):
         t = self.tracker
         k0 = self.sim.step_index
         k_end = min(int(self.task.horizon), -(-t.span_ns[1] // self.dt_ns))  # first step not covered
-        samples = [t.sampler.sample(ns_to_s(k * self.dt_ns)) for k in range(k0, k_end)]
+        # sample_many is sample(t_k)'s formula elementwise; k dt_ns / 1e9 in int64 -> float64 is
+        # ns_to_s's one correctly rounded division (exact integers below 2^53).
+        q_des, qd_des = t.sampler.sample_many(np.arange(k0, k_end, dtype=np.int64) * self.dt_ns / convert.NS_PER_S)
         self.awaiting_goal = False
-        diverged = self.sim.advance_tracking(t.controller, np.array([q for q, _ in samples]),
-                                             np.array([qd for _, qd in samples]))
+        diverged = self.sim.advance_tracking(t.controller, q_des, qd_des)
         k1 = self.sim.step_index
         rewards, _ = self.sim.score(k0, k1)
         self.stats["steps"] += k1 - k0
