@@ -24,7 +24,8 @@
   run's node processes over the same window (/proc, sampled every 0.1 s); same-run baseline
   learner_node with local rollouts on one worker (``task.num_workers=0``). ``ratio_per_core`` =
   topic / local env steps per CPU second, goal 0.5; ``ratio_wall_per_stack`` = (topic env
-  steps/s / stacks) / local env steps/s.
+  steps/s / stacks) / local env steps/s; ``topic_cpu_s_by_node``: the window's CPU seconds of
+  each node module (its processes summed), where the cost lies.
 - ``planner_replanning``: planner_node's latency per replanning step (observation -> policy ->
   ProDMP segment -> published) p50 / p99 over box-pushing MP3 episodes; same-run baseline the
   same two calls (SegmentSampler + plan_segment) in one process; ``ratio`` = node / in-process.
@@ -314,6 +315,7 @@ class CpuWatch:
 
         self.marker, self.period_s = marker.encode(), period_s
         self.samples: list[tuple[float, float, int]] = []  # (unix time, CPU s, processes)
+        self.by_node: list[tuple[float, dict[str, float]]] = []  # (unix time, {node module: CPU s})
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -328,18 +330,36 @@ class CpuWatch:
     def _run(self) -> None:
         tick = os.sysconf("SC_CLK_TCK")
         while not self._stop.is_set():
-            total, n = 0.0, 0
+            total, n, nodes = 0.0, 0, {}
             for pid in filter(str.isdigit, os.listdir("/proc")):
                 try:
-                    if self.marker not in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+                    if self.marker not in cmdline:
                         continue
                     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
                 except OSError:
                     continue
-                total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+                cpu = (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+                total += cpu
                 n += 1
-            self.samples.append((time.time(), total, n))
+                node = next((a.rsplit(b".", 1)[-1].decode() for a in cmdline.split(b"\0")
+                             if a.startswith(b"trpl_ros.nodes.")), "other")
+                nodes[node] = nodes.get(node, 0.0) + cpu
+            now = time.time()
+            self.samples.append((now, total, n))
+            self.by_node.append((now, nodes))
             self._stop.wait(self.period_s)
+
+    def nodes_between(self, t0: float, t1: float) -> dict[str, float]:
+        """CPU s of each node module (summed over its processes) between unix times ``t0`` and ``t1``."""
+        def last(t):
+            before = [s for s in self.by_node if s[0] <= t]
+            if not before:
+                raise RuntimeError(f"no CPU sample before {t}")
+            return before[-1][1]
+
+        a, b = last(t0), last(t1)
+        return {node: round(b[node] - a.get(node, 0.0), 3) for node in sorted(b)}
 
     def at(self, t: float) -> tuple[float, int]:
         """(CPU s, processes) of the last sample at or before unix time ``t``."""
@@ -378,7 +398,8 @@ def training_sps(tmp: Path, rollouts: str, control: str = "topics") -> dict:
     (t1, s1), (tn, sn) = marks[0], marks[-2]
     (c1, n1), (cn, nn) = cpu.at(t1), cpu.at(tn)
     return {"sps": (sn - s1) / (tn - t1), "steps_per_cpu_s": (sn - s1) / (cn - c1), "env_steps": sn - s1,
-            "train_s": tn - t1, "cpu_s": cn - c1, "processes": nn, "wall_s": wall}
+            "train_s": tn - t1, "cpu_s": cn - c1, "processes": nn, "wall_s": wall,
+            "cpu_s_by_node": cpu.nodes_between(t1, tn)}
 
 
 def training_figures(tmp: Path) -> list[dict]:
@@ -397,6 +418,7 @@ def training_figures(tmp: Path) -> list[dict]:
                         "ratio_per_core": got["steps_per_cpu_s"] / local["steps_per_cpu_s"],
                         "ratio_wall_per_stack": got["sps"] / TRAIN_STACKS / local["sps"], "goal_ratio_per_core": 0.5,
                         "topic_cpu_s": got["cpu_s"], "local_cpu_s": local["cpu_s"],
+                        "topic_cpu_s_by_node": got["cpu_s_by_node"],
                         "topic_processes": got["processes"], "local_processes": local["processes"],
                         "timed_s": got["train_s"], "iterations": TRAIN_ITERATIONS, "env_steps_timed": got["env_steps"],
                         "cpus": os.cpu_count(), "load_1min": os.getloadavg()[0]})
