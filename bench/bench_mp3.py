@@ -10,6 +10,7 @@ cores; a job writes ``<out>/<figure>/<method>_s<seed>.json`` (final evaluation +
     python bench/bench_mp3.py summarize box_pushing_dense [--steps 1e7] [--energy-png out.png]
     python bench/bench_mp3.py all reach_sparse --steps 3e5          # every job, then summarize
     python bench/bench_mp3.py switch-eval RUN/checkpoints/latest.safetensors   # goal-switch transfer
+    python bench/bench_mp3.py eval CHECKPOINT --episodes 100 --seed 12345       # own task, other contexts
 
 Figures and methods:
 - ``reach_sparse``: mp3bb vs step-based ppo and trpl on reach with the temporally sparse reward
@@ -290,6 +291,25 @@ def curves_png(out: Path, figure: str, path: Path, methods: list[str] | None = N
     return {"figure": f"{figure}_curves", "png": str(path), "methods": summary}
 
 
+def own_eval(path: Path, episodes: int, seed: int) -> dict:
+    """A checkpoint on its own task: ``episodes`` mean-weight episodes whose contexts come from
+    ``seed`` (not the run's seed: the curve's 20 evaluation contexts are the ones it was
+    selected on), in this process. One line ``eval_episodes`` with the ``eval/*`` metrics."""
+    import dataclasses
+
+    from trpl_ros.learning.checkpoint import load_checkpoint
+    from trpl_ros.learning.mp3_skill import skill_from_parts
+    from trpl_ros.sim.mp3_wiring import evaluate_skill, experiment_config
+
+    tensors, meta = load_checkpoint(path)
+    cfg = experiment_config(meta["config"])
+    skill = skill_from_parts(tensors, meta, str(path))
+    c = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, num_workers=0))
+    return {"figure": "eval_episodes", "checkpoint": str(path), "task": cfg.task.name,
+            "env_steps": meta.get("env_steps"), "episodes": episodes, "eval_seed": seed,
+            **evaluate_skill(c, skill, episodes, seed)}
+
+
 def switch_eval(path: Path, episodes: int, tasks: list[str] | None = None) -> dict:
     """A box-pushing skill evaluated on its own task and with the goal switch (same contexts):
     the ratio goal-switch success / own-task success says how much of the skill survives a goal
@@ -404,6 +424,10 @@ def main() -> int:
     sw_p.add_argument("--episodes", type=int, default=40)
     sw_p.add_argument("--tasks", nargs="+", default=None,
                       help="evaluate on these tasks instead of box_pushing_goal_switch (e.g. reach_dense)")
+    ev_p = sub.add_parser("eval", help="evaluate a checkpoint on its own task on other contexts")
+    ev_p.add_argument("checkpoint", type=Path)
+    ev_p.add_argument("--episodes", type=int, default=100)
+    ev_p.add_argument("--seed", type=int, default=12345, help="seed of the evaluation contexts")
     tp_p = sub.add_parser("throughput", help="end-to-end train vs rollout-only env steps/s, same run")
     tp_p.add_argument("--config", default="mp3_box_pushing_dense.yaml")
     tp_p.add_argument("--iterations", type=int, default=25, help="iterations per block (one evaluation each)")
@@ -414,6 +438,9 @@ def main() -> int:
     if args.cmd == "throughput":
         for row in throughput(args.config, args.iterations, args.workers, args.eval_every, args.repeats):
             print(json.dumps(row), flush=True)
+        return 0
+    if args.cmd == "eval":
+        print(json.dumps(own_eval(args.checkpoint, args.episodes, args.seed)), flush=True)
         return 0
     if args.cmd == "switch-eval":
         print(json.dumps(switch_eval(args.checkpoint, args.episodes, args.tasks)), flush=True)
