@@ -83,6 +83,7 @@ JOBS: dict[str, dict[str, tuple[str, str, list[str]]]] = {
 RATIOS = {"reach_dense": ("mp3bb", []), "reach_sparse": ("mp3bb", ["ppo", "trpl"]), "box_pushing_dense": ("mp3bb", ["ppo"]),
           "box_pushing_sparse": ("mp3bb", ["ppo"]), "goal_switch": ("mp3", ["mp3bb"]),
           "reacher_dense": ("mp3bb", ["ppo"]), "reacher_sparse": ("mp3bb", ["ppo"])}
+REACHER = ("reacher_dense", "reacher_sparse")  # scored by return and final distance (summarize_reacher)
 DEFAULT_STEPS = {"reach_dense": 3e5, "reach_sparse": 3e5, "box_pushing_dense": 2e7, "box_pushing_sparse": 2e7, "goal_switch": 2e7,
                  "reacher_dense": 3e5, "reacher_sparse": 3e5}
 
@@ -231,6 +232,112 @@ def summarize(figure: str, runs: dict[str, list[dict]], budget: int | None, thre
     ratio = top / base if base > 0 else (float("inf") if top > 0 and present else float("nan"))
     return {"figure": f"{figure}_{subject}_vs_{'_'.join(baseline)}", "env_step_budget": budget,
             "ratio": ratio, "ratio_of": f"{subject} / best of {present} (success IQM)", "methods": methods}
+
+
+REACHER_EVAL_SEED = 2026  # episode i of a reacher_eval resets with mp_wrapper.episode_seed(2026, i)
+
+
+def _fingertip_distance(env) -> float:
+    """Reacher's fingertip-to-target distance (m), the quantity its reward_dist penalizes."""
+    u = env.unwrapped
+    return float(np.linalg.norm(u.get_body_com("fingertip") - u.get_body_com("target")))
+
+
+def reacher_eval(result: dict, episodes: int = 100, seed: int = REACHER_EVAL_SEED) -> dict:
+    """The stored checkpoint of a reacher job scored on plain Reacher-v5 (the dense reward),
+    deterministically (mean action / mean weights), on ``episodes`` resets that are the same
+    for every job: episode i resets with ``mp_wrapper.episode_seed(seed, i)`` (same target,
+    same start pose for MP3-BB and PPO, whatever reward they were trained on).
+
+    Returns the dense return (sum of the env's per-step rewards) and the fingertip-to-target
+    distance after the last of the 50 steps, per episode and averaged, and the targets.
+    """
+    import gymnasium as gym
+    import torch
+
+    from trpl_ros.learning.algorithms.mp3 import SegmentSampler
+    from trpl_ros.learning.checkpoint import load_checkpoint
+    from trpl_ros.learning.mp3_skill import skill_from_parts
+    from trpl_ros.learning.trainers.onpolicy import clip_to_box
+    from trpl_ros.sim.mp3_wiring import experiment_config
+    from trpl_ros.sim.mp_wrapper import GymMPEpisodes, episode_seed
+
+    path = Path(result["checkpoint"])
+    kind = JOBS[result["figure"]][result.get("job_method", result["method"])][0]
+    returns, distances, targets = [], [], []
+    if kind == "mp3":
+        tensors, meta = load_checkpoint(path)
+        cfg = experiment_config(apply_overrides(dict(meta["config"]), ["env.reward=dense"]))
+        skill = skill_from_parts(tensors, meta, str(path))
+        source = GymMPEpisodes.from_config(cfg)
+        try:
+            mean = SegmentSampler(skill.policy, skill.meta["horizon"], skill.replan_every, skill.meta["append_phase"],
+                                  None, True, update_normalizer=False)
+            trace = source.trace(mean, skill.mp, episodes, seed)
+            returns = trace.dense_rewards.sum(axis=1).tolist()
+            for env in source._envs[:episodes]:  # each still holds its episode's last state
+                distances.append(_fingertip_distance(env))
+                targets.append(env.unwrapped.data.qpos[2:4].tolist())
+        finally:
+            source.close()
+    else:
+        trainer = Trainer.from_checkpoint(path, default_callbacks=False)
+        policy = trainer.policy
+        trainer.close()
+        env = gym.make("Reacher-v5")
+        try:
+            for i in range(episodes):
+                obs, _ = env.reset(seed=episode_seed(seed, i))
+                total, done = 0.0, False
+                while not done:
+                    with torch.no_grad():
+                        action = policy.mode(torch.as_tensor(np.asarray(obs)[None], dtype=torch.float32))
+                    obs, reward, terminated, truncated, _ = env.step(clip_to_box(action, env.action_space)[0])
+                    total += float(reward)
+                    done = terminated or truncated
+                returns.append(total)
+                distances.append(_fingertip_distance(env))
+                targets.append(env.unwrapped.data.qpos[2:4].tolist())
+        finally:
+            env.close()
+    return {"env": "Reacher-v5", "reward": "dense", "episodes": episodes, "seed": seed,
+            "return_mean": float(np.mean(returns)), "final_distance_m_mean": float(np.mean(distances)),
+            "returns": returns, "final_distance_m": distances, "targets": targets}
+
+
+def summarize_reacher(figure: str, runs: dict[str, list[dict]]) -> dict:
+    """Reacher has no success flag: IQM and 95% CI over seeds of the dense evaluation return
+    (``reacher_eval``: the same 100 resets for every job) and of the final fingertip distance,
+    beside the training run's own final evaluation (20 episodes of the reward it was trained on:
+    sparse_sum's return equals the dense return). Ratios MP3-BB / PPO of both IQMs (returns are
+    negative costs and distances errors, so below 1 means MP3-BB is better on both)."""
+    subject, (baseline,) = RATIOS[figure]
+    methods = {}
+    for method, results in runs.items():
+        results = sorted(results, key=lambda r: r["seed"])
+        missing = [r["seed"] for r in results if "reacher_eval" not in r]
+        if missing:
+            raise SystemExit(f"{figure}/{method}: seeds {missing} have no reacher_eval; run "
+                             f"`bench/bench_mp3.py reacher-eval {figure}` first")
+        ret = np.array([r["reacher_eval"]["return_mean"] for r in results])
+        dist = np.array([r["reacher_eval"]["final_distance_m_mean"] for r in results])
+        own = np.array([r["final"]["eval/return_mean"] for r in results])
+        (ri, rlo, rhi), (di, dlo, dhi), (oi, olo, ohi) = iqm_ci(ret), iqm_ci(dist), iqm_ci(own)
+        methods[method] = {"seeds": [r["seed"] for r in results], "env_steps_per_seed": [r["env_steps"] for r in results],
+                           "complete": all(r.get("complete", True) for r in results),
+                           "dense_return_iqm": ri, "dense_return_ci95": [rlo, rhi], "dense_return_per_seed": ret.tolist(),
+                           "final_distance_m_iqm": di, "final_distance_m_ci95": [dlo, dhi],
+                           "final_distance_m_per_seed": dist.tolist(),
+                           "train_eval_return_iqm": oi, "train_eval_return_ci95": [olo, ohi],
+                           "train_eval_return_per_seed": own.tolist(),
+                           "wall_s_per_seed": [round(r.get("wall_s", float("nan")), 1) for r in results]}
+    ratio = lambda key: (methods[subject][key] / methods[baseline][key]  # noqa: E731
+                         if subject in methods and baseline in methods else float("nan"))
+    return {"figure": f"{figure}_{subject}_vs_{baseline}", "ratio": ratio("dense_return_iqm"),
+            "ratio_of": f"{subject} / {baseline} dense-return IQM (negative returns: < 1 = {subject} better)",
+            "ratio_final_distance": ratio("final_distance_m_iqm"),
+            "eval_episodes": sorted({r["reacher_eval"]["episodes"] for rs in runs.values() for r in rs}),
+            "methods": methods}
 
 
 def energy_png(out: Path, budget: int | None, path: Path, family: str) -> dict:
@@ -415,6 +522,11 @@ def main() -> int:
     sw_p.add_argument("--episodes", type=int, default=40)
     sw_p.add_argument("--tasks", nargs="+", default=None,
                       help="evaluate on these tasks instead of box_pushing_goal_switch (e.g. reach_dense)")
+    re_p = sub.add_parser("reacher-eval", help="score a reacher figure's stored checkpoints on dense Reacher-v5")
+    re_p.add_argument("figure", choices=[f for f in JOBS if f in REACHER])
+    re_p.add_argument("--episodes", type=int, default=100)
+    re_p.add_argument("--again", action="store_true", help="also re-score jobs that have a reacher_eval")
+    re_p.add_argument("--out", type=Path, default=Path("bench/results/mp3"))
     tp_p = sub.add_parser("throughput", help="end-to-end train vs rollout-only env steps/s, same run")
     tp_p.add_argument("--config", default="mp3_box_pushing_dense.yaml")
     tp_p.add_argument("--iterations", type=int, default=25, help="iterations per block (one evaluation each)")
@@ -428,6 +540,17 @@ def main() -> int:
         return 0
     if args.cmd == "switch-eval":
         print(json.dumps(switch_eval(args.checkpoint, args.episodes, args.tasks)), flush=True)
+        return 0
+    if args.cmd == "reacher-eval":
+        for path in sorted((args.out / args.figure).glob("*_s*.json")):
+            result = json.loads(path.read_text())
+            if "reacher_eval" in result and not args.again:
+                continue
+            result["reacher_eval"] = reacher_eval(result, args.episodes)
+            result["reacher_eval"]["command"] = " ".join(["python", "bench/bench_mp3.py", *sys.argv[1:]])
+            path.write_text(json.dumps(result, indent=1))
+            print(json.dumps({"job": path.name, **{k: v for k, v in result["reacher_eval"].items()
+                                                   if not isinstance(v, list)}}), flush=True)
         return 0
     budget = int(args.steps) if args.steps else None
     if args.cmd in ("run", "all"):
@@ -454,6 +577,8 @@ def main() -> int:
                                        args.eval_every, previous, overrides, label,
                                        args.out / args.figure / "checkpoints" / f"{label}_s{seed}.safetensors",
                                        write, args.workers)
+                if args.figure in REACHER and result.get("complete", True):
+                    result["reacher_eval"] = reacher_eval(result)
                 result["command"] = " ".join(["python", "bench/bench_mp3.py", *sys.argv[1:]])
                 dest.write_text(json.dumps(result, indent=1))
                 print(json.dumps({"job": dest.name, "env_steps": result["env_steps"], **result["final"]}),
@@ -463,6 +588,11 @@ def main() -> int:
     runs = load_results(args.out, args.figure)
     if not runs:
         raise SystemExit(f"no results under {args.out / args.figure}; run the jobs first")
+    if args.figure in REACHER:
+        if args.cmd == "summarize" and budget is not None:
+            raise SystemExit(f"summarize {args.figure}: --steps is not supported (reacher_eval scores the final checkpoint)")
+        print(json.dumps(summarize_reacher(args.figure, runs)), flush=True)
+        return 0
     print(json.dumps(summarize(args.figure, runs, budget, args.success_threshold)), flush=True)
     if args.cmd == "summarize" and args.curves_png:
         print(json.dumps(curves_png(args.out, args.figure, args.curves_png, args.methods)), flush=True)
