@@ -515,6 +515,8 @@ def main() -> int:
         p.add_argument("--out", type=Path, default=Path("bench/results/mp3"))
     for p in (run_p, all_p):
         p.add_argument("--eval-every", type=int, default=50, help="iterations between curve evaluations")
+        p.add_argument("--reacher-episodes", type=int, default=100,
+                       help="reacher figures: episodes of the dense reacher_eval of each finished job")
         p.add_argument("--workers", type=int, default=1,
                        help="rollout worker processes per MP job (one seed per core: 1; a job alone: the cores)")
     sw_p = sub.add_parser("switch-eval", help="evaluate a box-pushing checkpoint with and without the goal switch")
@@ -578,7 +580,7 @@ def main() -> int:
                                        args.out / args.figure / "checkpoints" / f"{label}_s{seed}.safetensors",
                                        write, args.workers)
                 if args.figure in REACHER and result.get("complete", True):
-                    result["reacher_eval"] = reacher_eval(result)
+                    result["reacher_eval"] = reacher_eval(result, args.reacher_episodes)
                 result["command"] = " ".join(["python", "bench/bench_mp3.py", *sys.argv[1:]])
                 dest.write_text(json.dumps(result, indent=1))
                 print(json.dumps({"job": dest.name, "env_steps": result["env_steps"], **result["final"]}),
