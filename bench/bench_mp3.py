@@ -97,6 +97,8 @@ def iqm_ci(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, 
     from rliable import metrics
 
     scores = np.asarray(scores, float)
+    if scores.size and np.all(scores == scores[0]):  # every resample is the same runs: no spread
+        return float(scores[0]), float(scores[0]), float(scores[0])
     rng = np.random.default_rng(seed)
     boot = [metrics.aggregate_iqm(rng.choice(scores, scores.size)[:, None]) for _ in range(reps)]
     lo, hi = np.percentile(boot, [2.5, 97.5])
@@ -305,12 +307,37 @@ def reacher_eval(result: dict, episodes: int = 100, seed: int = REACHER_EVAL_SEE
             "returns": returns, "final_distance_m": distances, "targets": targets}
 
 
+def reacher_zero_action(episodes: int = 100, seed: int = REACHER_EVAL_SEED) -> dict:
+    """The reference of an arm that never moves: action 0 on ``reacher_eval``'s resets (dense
+    return, final fingertip distance). A policy that scores like this has not learned to reach."""
+    import gymnasium as gym
+
+    from trpl_ros.sim.mp_wrapper import episode_seed
+
+    env = gym.make("Reacher-v5")
+    returns, distances = [], []
+    try:
+        zero = np.zeros(env.action_space.shape, env.action_space.dtype)
+        for i in range(episodes):
+            env.reset(seed=episode_seed(seed, i))
+            total, done = 0.0, False
+            while not done:
+                _, reward, terminated, truncated, _ = env.step(zero)
+                total, done = total + float(reward), terminated or truncated
+            returns.append(total)
+            distances.append(_fingertip_distance(env))
+    finally:
+        env.close()
+    return {"episodes": episodes, "return_mean": float(np.mean(returns)), "final_distance_m_mean": float(np.mean(distances))}
+
+
 def summarize_reacher(figure: str, runs: dict[str, list[dict]]) -> dict:
     """Reacher has no success flag: IQM and 95% CI over seeds of the dense evaluation return
     (``reacher_eval``: the same 100 resets for every job) and of the final fingertip distance,
     beside the training run's own final evaluation (20 episodes of the reward it was trained on:
-    sparse_sum's return equals the dense return). Ratios MP3-BB / PPO of both IQMs (returns are
-    negative costs and distances errors, so below 1 means MP3-BB is better on both)."""
+    sparse_sum's return equals the dense return), and the zero-action reference on the same resets.
+    Ratios MP3-BB / PPO of both IQMs (returns are negative costs and distances errors, so below 1
+    means MP3-BB is better on both)."""
     subject, (baseline,) = RATIOS[figure]
     methods = {}
     for method, results in runs.items():
@@ -331,13 +358,13 @@ def summarize_reacher(figure: str, runs: dict[str, list[dict]]) -> dict:
                            "train_eval_return_iqm": oi, "train_eval_return_ci95": [olo, ohi],
                            "train_eval_return_per_seed": own.tolist(),
                            "wall_s_per_seed": [round(r.get("wall_s", float("nan")), 1) for r in results]}
+    episodes = sorted({r["reacher_eval"]["episodes"] for rs in runs.values() for r in rs})
     ratio = lambda key: (methods[subject][key] / methods[baseline][key]  # noqa: E731
                          if subject in methods and baseline in methods else float("nan"))
     return {"figure": f"{figure}_{subject}_vs_{baseline}", "ratio": ratio("dense_return_iqm"),
             "ratio_of": f"{subject} / {baseline} dense-return IQM (negative returns: < 1 = {subject} better)",
             "ratio_final_distance": ratio("final_distance_m_iqm"),
-            "eval_episodes": sorted({r["reacher_eval"]["episodes"] for rs in runs.values() for r in rs}),
-            "methods": methods}
+            "eval_episodes": episodes, "zero_action": reacher_zero_action(max(episodes)), "methods": methods}
 
 
 def energy_png(out: Path, budget: int | None, path: Path, family: str) -> dict:

@@ -97,6 +97,9 @@ def test_the_reacher_summary_reports_return_distance_and_their_ratios(sparse_job
         assert m["dense_return_iqm"] == pytest.approx(r["reacher_eval"]["return_mean"])
         assert m["final_distance_m_per_seed"] == [r["reacher_eval"]["final_distance_m_mean"]]
         assert m["train_eval_return_per_seed"] == [r["final"]["eval/return_mean"]]
+    zero = line["zero_action"]  # an arm that holds still pays its distance at each of the 50 steps
+    assert zero["episodes"] == 12 and zero["return_mean"] == pytest.approx(-50 * zero["final_distance_m_mean"], rel=0.02)
+    assert zero == bench.reacher_zero_action(12)
     mp3, ppo = line["methods"]["mp3bb"], line["methods"]["ppo"]
     assert line["ratio"] == pytest.approx(mp3["dense_return_iqm"] / ppo["dense_return_iqm"])
     assert line["ratio_final_distance"] == pytest.approx(mp3["final_distance_m_iqm"] / ppo["final_distance_m_iqm"])
