@@ -26,3 +26,11 @@ SPARSE_ENV_IDS = {"trpl_ros/ReacherSparse-v5": "Reacher-v5"}
 for _env_id, _inner in SPARSE_ENV_IDS.items():
     if _env_id not in _gym.registry:
         _gym.register(id=_env_id, entry_point="trpl_ros.sim.sparse_reward:make_sparse", kwargs={"env_id": _inner})
+
+REACHER5_ENV_IDS = {"trpl_ros/Reacher5-v0": "dense", "trpl_ros/Reacher5Sparse-v0": "sparse"}
+"""Gymnasium id -> reward of the five-joint reacher (``sim.reacher5``, thesis appendix B.2.1)."""
+
+for _env_id, _reward in REACHER5_ENV_IDS.items():
+    if _env_id not in _gym.registry:
+        _gym.register(id=_env_id, entry_point="trpl_ros.sim.reacher5:Reacher5Env", max_episode_steps=50,
+                      kwargs={"reward": _reward})
