@@ -336,11 +336,16 @@ def summarize_reacher(figure: str, runs: dict[str, list[dict]]) -> dict:
     (``reacher_eval``: the same 100 resets for every job) and of the final fingertip distance,
     beside the training run's own final evaluation (20 episodes of the reward it was trained on:
     sparse_sum's return equals the dense return), and the zero-action reference on the same resets.
+    Jobs still running (``"complete": false``) are left out and listed in ``incomplete_skipped``.
     Ratios MP3-BB / PPO of both IQMs (returns are negative costs and distances errors, so below 1
     means MP3-BB is better on both)."""
     subject, (baseline,) = RATIOS[figure]
+    incomplete = {m: sorted(r["seed"] for r in rs if not r.get("complete", True)) for m, rs in runs.items()}
+    runs = {m: [r for r in rs if r.get("complete", True)] for m, rs in runs.items()}
     methods = {}
     for method, results in runs.items():
+        if not results:
+            continue
         results = sorted(results, key=lambda r: r["seed"])
         missing = [r["seed"] for r in results if "reacher_eval" not in r]
         if missing:
@@ -351,7 +356,6 @@ def summarize_reacher(figure: str, runs: dict[str, list[dict]]) -> dict:
         own = np.array([r["final"]["eval/return_mean"] for r in results])
         (ri, rlo, rhi), (di, dlo, dhi), (oi, olo, ohi) = iqm_ci(ret), iqm_ci(dist), iqm_ci(own)
         methods[method] = {"seeds": [r["seed"] for r in results], "env_steps_per_seed": [r["env_steps"] for r in results],
-                           "complete": all(r.get("complete", True) for r in results),
                            "dense_return_iqm": ri, "dense_return_ci95": [rlo, rhi], "dense_return_per_seed": ret.tolist(),
                            "final_distance_m_iqm": di, "final_distance_m_ci95": [dlo, dhi],
                            "final_distance_m_per_seed": dist.tolist(),
@@ -364,7 +368,8 @@ def summarize_reacher(figure: str, runs: dict[str, list[dict]]) -> dict:
     return {"figure": f"{figure}_{subject}_vs_{baseline}", "ratio": ratio("dense_return_iqm"),
             "ratio_of": f"{subject} / {baseline} dense-return IQM (negative returns: < 1 = {subject} better)",
             "ratio_final_distance": ratio("final_distance_m_iqm"),
-            "eval_episodes": episodes, "zero_action": reacher_zero_action(max(episodes)), "methods": methods}
+            "eval_episodes": episodes, "zero_action": reacher_zero_action(max(episodes)), "methods": methods,
+            "incomplete_skipped": {m: seeds for m, seeds in incomplete.items() if seeds}}
 
 
 def energy_png(out: Path, budget: int | None, path: Path, family: str) -> dict:

@@ -90,9 +90,10 @@ def test_the_reacher_summary_reports_return_distance_and_their_ratios(sparse_job
     line = json.loads(_run(["summarize", "reacher_sparse", "--out", str(sparse_jobs)], capsys))
     results = {m: json.loads((sparse_jobs / "reacher_sparse" / f"{m}_s0.json").read_text()) for m in ("mp3bb", "ppo")}
     assert line["figure"] == "reacher_sparse_mp3bb_vs_ppo" and sorted(line["methods"]) == ["mp3bb", "ppo"]
+    assert line["incomplete_skipped"] == {}
     for method, r in results.items():
         m = line["methods"][method]
-        assert m["seeds"] == [0] and m["complete"] is True
+        assert m["seeds"] == [0]
         assert m["dense_return_per_seed"] == [r["reacher_eval"]["return_mean"]]
         assert m["dense_return_iqm"] == pytest.approx(r["reacher_eval"]["return_mean"])
         assert m["final_distance_m_per_seed"] == [r["reacher_eval"]["final_distance_m_mean"]]
@@ -113,3 +114,16 @@ def test_summarize_refuses_a_reacher_job_without_its_dense_score(sparse_jobs, tm
     (figure / "ppo_s0.json").write_text(json.dumps(r))
     with pytest.raises(SystemExit, match="reacher_sparse/ppo: seeds \\[0\\] have no reacher_eval"):
         bench.summarize_reacher("reacher_sparse", bench.load_results(tmp_path, "reacher_sparse"))
+
+
+def test_summarize_leaves_out_a_job_that_is_still_running(sparse_jobs, tmp_path):
+    figure = tmp_path / "reacher_sparse"
+    figure.mkdir()
+    for name in ("mp3bb_s0.json", "ppo_s0.json"):
+        (figure / name).write_text((sparse_jobs / "reacher_sparse" / name).read_text())
+    r = json.loads((sparse_jobs / "reacher_sparse" / "ppo_s0.json").read_text())
+    del r["reacher_eval"]
+    r.update(seed=1, complete=False)  # what on_progress stores mid-run
+    (figure / "ppo_s1.json").write_text(json.dumps(r))
+    line = bench.summarize_reacher("reacher_sparse", bench.load_results(tmp_path, "reacher_sparse"))
+    assert line["methods"]["ppo"]["seeds"] == [0] and line["incomplete_skipped"] == {"ppo": [1]}
