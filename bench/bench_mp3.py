@@ -338,7 +338,8 @@ def summarize_reacher(figure: str, runs: dict[str, list[dict]]) -> dict:
     sparse_sum's return equals the dense return), and the zero-action reference on the same resets.
     Jobs still running (``"complete": false``) are left out and listed in ``incomplete_skipped``.
     Ratios MP3-BB / PPO of both IQMs (returns are negative costs and distances errors, so below 1
-    means MP3-BB is better on both)."""
+    means MP3-BB is better on both); ``ratios_vs`` has them against every other method stored
+    (e.g. a PPO variant such as ``ppo-g099``)."""
     subject, (baseline,) = RATIOS[figure]
     incomplete = {m: sorted(r["seed"] for r in rs if not r.get("complete", True)) for m, rs in runs.items()}
     runs = {m: [r for r in rs if r.get("complete", True)] for m, rs in runs.items()}
@@ -368,6 +369,9 @@ def summarize_reacher(figure: str, runs: dict[str, list[dict]]) -> dict:
     return {"figure": f"{figure}_{subject}_vs_{baseline}", "ratio": ratio("dense_return_iqm"),
             "ratio_of": f"{subject} / {baseline} dense-return IQM (negative returns: < 1 = {subject} better)",
             "ratio_final_distance": ratio("final_distance_m_iqm"),
+            "ratios_vs": {m: {"dense_return": methods[subject]["dense_return_iqm"] / v["dense_return_iqm"],
+                              "final_distance": methods[subject]["final_distance_m_iqm"] / v["final_distance_m_iqm"]}
+                          for m, v in methods.items() if m != subject and subject in methods},
             "eval_episodes": episodes, "zero_action": reacher_zero_action(max(episodes)), "methods": methods,
             "incomplete_skipped": {m: seeds for m, seeds in incomplete.items() if seeds}}
 

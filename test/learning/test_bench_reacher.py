@@ -104,6 +104,7 @@ def test_the_reacher_summary_reports_return_distance_and_their_ratios(sparse_job
     mp3, ppo = line["methods"]["mp3bb"], line["methods"]["ppo"]
     assert line["ratio"] == pytest.approx(mp3["dense_return_iqm"] / ppo["dense_return_iqm"])
     assert line["ratio_final_distance"] == pytest.approx(mp3["final_distance_m_iqm"] / ppo["final_distance_m_iqm"])
+    assert line["ratios_vs"] == {"ppo": {"dense_return": line["ratio"], "final_distance": line["ratio_final_distance"]}}
 
 
 def test_summarize_refuses_a_reacher_job_without_its_dense_score(sparse_jobs, tmp_path):
