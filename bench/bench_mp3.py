@@ -10,6 +10,7 @@ cores; a job writes ``<out>/<figure>/<method>_s<seed>.json`` (final evaluation +
     python bench/bench_mp3.py summarize box_pushing_dense [--steps 1e7] [--energy-png out.png]
     python bench/bench_mp3.py all reach_sparse --steps 3e5          # every job, then summarize
     python bench/bench_mp3.py switch-eval RUN/checkpoints/latest.safetensors   # goal-switch transfer
+    python bench/bench_mp3.py reacher-eval reacher_sparse   # dense score of stored reacher jobs
 
 Figures and methods:
 - ``reach_sparse``: mp3bb vs step-based ppo and trpl on reach with the temporally sparse reward
@@ -20,6 +21,11 @@ Figures and methods:
 - ``goal_switch``: mp3 vs mp3bb on box pushing with a goal switch at 20 % of the episode; ratio
   MP3 / MP3-BB.
 - ``reach_dense``: MP3-BB alone (the dense half of the energy plot).
+- ``reacher_dense`` / ``reacher_sparse``: mp3bb vs step-based ppo on Gymnasium's Reacher-v5
+  (issue 22 item 3; sparse = sparse_sum on both sides). No success flag: ``run`` adds
+  ``reacher_eval`` (dense return and final fingertip distance on 100 resets shared by all jobs)
+  and ``summarize`` reports those; ratio MP3-BB / PPO of the IQMs (``reacher-eval FIGURE``
+  scores jobs stored without it).
 ``summarize box_pushing_dense --energy-png F`` (or ``reach_sparse``) also draws energy vs final
 position error of the MP3-BB runs on the dense and the temporally sparse reward (thesis fig.
 4.4c) from both figures' stored results.
@@ -85,7 +91,7 @@ RATIOS = {"reach_dense": ("mp3bb", []), "reach_sparse": ("mp3bb", ["ppo", "trpl"
           "reacher_dense": ("mp3bb", ["ppo"]), "reacher_sparse": ("mp3bb", ["ppo"])}
 REACHER = ("reacher_dense", "reacher_sparse")  # scored by return and final distance (summarize_reacher)
 DEFAULT_STEPS = {"reach_dense": 3e5, "reach_sparse": 3e5, "box_pushing_dense": 2e7, "box_pushing_sparse": 2e7, "goal_switch": 2e7,
-                 "reacher_dense": 3e5, "reacher_sparse": 3e5}
+                 "reacher_dense": 2e5, "reacher_sparse": 2e5}
 
 
 def iqm_ci(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
