@@ -11,6 +11,7 @@ cores; a job writes ``<out>/<figure>/<method>_s<seed>.json`` (final evaluation +
     python bench/bench_mp3.py all reach_sparse --steps 3e5          # every job, then summarize
     python bench/bench_mp3.py switch-eval RUN/checkpoints/latest.safetensors   # goal-switch transfer
     python bench/bench_mp3.py eval CHECKPOINT --episodes 100 --seed 12345       # own task, other contexts
+    python bench/bench_mp3.py reacher-eval reacher_sparse   # dense score of stored reacher jobs
 
 Figures and methods:
 - ``reach_sparse``: mp3bb vs step-based ppo and trpl on reach with the temporally sparse reward
@@ -21,6 +22,11 @@ Figures and methods:
 - ``goal_switch``: mp3 vs mp3bb on box pushing with a goal switch at 20 % of the episode; ratio
   MP3 / MP3-BB.
 - ``reach_dense``: MP3-BB alone (the dense half of the energy plot).
+- ``reacher_dense`` / ``reacher_sparse``: mp3bb vs step-based ppo on Gymnasium's Reacher-v5
+  (issue 22 item 3; sparse = sparse_sum on both sides). No success flag: ``run`` adds
+  ``reacher_eval`` (dense return and final fingertip distance on 100 resets shared by all jobs)
+  and ``summarize`` reports those; ratio MP3-BB / PPO of the IQMs (``reacher-eval FIGURE``
+  scores jobs stored without it).
 ``summarize box_pushing_dense --energy-png F`` (or ``reach_sparse``) also draws energy vs final
 position error of the MP3-BB runs on the dense and the temporally sparse reward (thesis fig.
 4.4c) from both figures' stored results.
@@ -58,6 +64,13 @@ _REACH_STEP = ["env.num_envs=16", "trainer.samples_per_iteration=4096", "algorit
                "trainer.eval_episodes=20"]
 _BOX_ENV = {"dense": "trpl_ros/PandaBoxPushingDense-v0", "sparse": "trpl_ros/PandaBoxPushingTemporalSparse-v0"}
 _SWITCH = ["task.name=box_pushing_goal_switch"]
+# Reacher-v5 (issue 22 item 3): the sparse reward is sparse_sum on both sides (0 until the last
+# step, which gets the episode's summed dense reward), so every evaluation return is the dense one.
+_REACHER_ENV = {"dense": "Reacher-v5", "sparse": "trpl_ros/ReacherSparse-v5"}
+_REACHER_MP = {"dense": "dense", "sparse": "sparse_sum"}
+# 8 envs of 256 steps per 2048-sample iteration (the config's 1 env x 2048): the same PPO update,
+# collection about 5x cheaper (measured: 1.6 vs 4.7 CPU-s per iteration on this machine).
+_REACHER_STEP = ["env.num_envs=8"]
 
 # figure -> method -> (kind, config file, extra overrides); kind "mp3" or a step-based env id
 JOBS: dict[str, dict[str, tuple[str, str, list[str]]]] = {
@@ -70,11 +83,16 @@ JOBS: dict[str, dict[str, tuple[str, str, list[str]]]] = {
                             "ppo": (_BOX_ENV[r], "ppo_box_pushing.yaml", [])} for r in ("dense", "sparse")},
     "goal_switch": {"mp3": ("mp3", "mp3_box_pushing_dense.yaml", _SWITCH),
                     "mp3bb": ("mp3", "mp3bb_box_pushing_dense.yaml", _SWITCH)},
+    **{f"reacher_{r}": {"mp3bb": ("mp3", "mp3bb_reacher.yaml", [f"env.reward={_REACHER_MP[r]}"]),
+                        "ppo": (_REACHER_ENV[r], "ppo_reacher_sparse.yaml", _REACHER_STEP)} for r in ("dense", "sparse")},
 }
 # figure -> (subject, baselines) of the ratio
 RATIOS = {"reach_dense": ("mp3bb", []), "reach_sparse": ("mp3bb", ["ppo", "trpl"]), "box_pushing_dense": ("mp3bb", ["ppo"]),
-          "box_pushing_sparse": ("mp3bb", ["ppo"]), "goal_switch": ("mp3", ["mp3bb"])}
-DEFAULT_STEPS = {"reach_dense": 3e5, "reach_sparse": 3e5, "box_pushing_dense": 2e7, "box_pushing_sparse": 2e7, "goal_switch": 2e7}
+          "box_pushing_sparse": ("mp3bb", ["ppo"]), "goal_switch": ("mp3", ["mp3bb"]),
+          "reacher_dense": ("mp3bb", ["ppo"]), "reacher_sparse": ("mp3bb", ["ppo"])}
+REACHER = ("reacher_dense", "reacher_sparse")  # scored by return and final distance (summarize_reacher)
+DEFAULT_STEPS = {"reach_dense": 3e5, "reach_sparse": 3e5, "box_pushing_dense": 2e7, "box_pushing_sparse": 2e7, "goal_switch": 2e7,
+                 "reacher_dense": 2e5, "reacher_sparse": 2e5}
 
 
 def iqm_ci(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
@@ -86,6 +104,8 @@ def iqm_ci(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, 
     from rliable import metrics
 
     scores = np.asarray(scores, float)
+    if scores.size and np.all(scores == scores[0]):  # every resample is the same runs: no spread
+        return float(scores[0]), float(scores[0]), float(scores[0])
     rng = np.random.default_rng(seed)
     boot = [metrics.aggregate_iqm(rng.choice(scores, scores.size)[:, None]) for _ in range(reps)]
     lo, hi = np.percentile(boot, [2.5, 97.5])
@@ -221,6 +241,146 @@ def summarize(figure: str, runs: dict[str, list[dict]], budget: int | None, thre
     ratio = top / base if base > 0 else (float("inf") if top > 0 and present else float("nan"))
     return {"figure": f"{figure}_{subject}_vs_{'_'.join(baseline)}", "env_step_budget": budget,
             "ratio": ratio, "ratio_of": f"{subject} / best of {present} (success IQM)", "methods": methods}
+
+
+REACHER_EVAL_SEED = 2026  # episode i of a reacher_eval resets with mp_wrapper.episode_seed(2026, i)
+
+
+def _fingertip_distance(env) -> float:
+    """Reacher's fingertip-to-target distance (m), the quantity its reward_dist penalizes."""
+    u = env.unwrapped
+    return float(np.linalg.norm(u.get_body_com("fingertip") - u.get_body_com("target")))
+
+
+def reacher_eval(result: dict, episodes: int = 100, seed: int = REACHER_EVAL_SEED) -> dict:
+    """The stored checkpoint of a reacher job scored on plain Reacher-v5 (the dense reward),
+    deterministically (mean action / mean weights), on ``episodes`` resets that are the same
+    for every job: episode i resets with ``mp_wrapper.episode_seed(seed, i)`` (same target,
+    same start pose for MP3-BB and PPO, whatever reward they were trained on).
+
+    Returns the dense return (sum of the env's per-step rewards) and the fingertip-to-target
+    distance after the last of the 50 steps, per episode and averaged, and the targets.
+    """
+    import gymnasium as gym
+    import torch
+
+    from trpl_ros.learning.algorithms.mp3 import SegmentSampler
+    from trpl_ros.learning.checkpoint import load_checkpoint
+    from trpl_ros.learning.mp3_skill import skill_from_parts
+    from trpl_ros.learning.trainers.onpolicy import clip_to_box
+    from trpl_ros.sim.mp3_wiring import experiment_config
+    from trpl_ros.sim.mp_wrapper import GymMPEpisodes, episode_seed
+
+    path = Path(result["checkpoint"])
+    kind = JOBS[result["figure"]][result.get("job_method", result["method"])][0]
+    returns, distances, targets = [], [], []
+    if kind == "mp3":
+        tensors, meta = load_checkpoint(path)
+        cfg = experiment_config(apply_overrides(dict(meta["config"]), ["env.reward=dense"]))
+        skill = skill_from_parts(tensors, meta, str(path))
+        source = GymMPEpisodes.from_config(cfg)
+        try:
+            mean = SegmentSampler(skill.policy, skill.meta["horizon"], skill.replan_every, skill.meta["append_phase"],
+                                  None, True, update_normalizer=False)
+            trace = source.trace(mean, skill.mp, episodes, seed)
+            returns = trace.dense_rewards.sum(axis=1).tolist()
+            for env in source._envs[:episodes]:  # each still holds its episode's last state
+                distances.append(_fingertip_distance(env))
+                targets.append(env.unwrapped.data.qpos[2:4].tolist())
+        finally:
+            source.close()
+    else:
+        trainer = Trainer.from_checkpoint(path, default_callbacks=False)
+        policy = trainer.policy
+        trainer.close()
+        env = gym.make("Reacher-v5")
+        try:
+            for i in range(episodes):
+                obs, _ = env.reset(seed=episode_seed(seed, i))
+                total, done = 0.0, False
+                while not done:
+                    with torch.no_grad():
+                        action = policy.mode(torch.as_tensor(np.asarray(obs)[None], dtype=torch.float32))
+                    obs, reward, terminated, truncated, _ = env.step(clip_to_box(action, env.action_space)[0])
+                    total += float(reward)
+                    done = terminated or truncated
+                returns.append(total)
+                distances.append(_fingertip_distance(env))
+                targets.append(env.unwrapped.data.qpos[2:4].tolist())
+        finally:
+            env.close()
+    return {"env": "Reacher-v5", "reward": "dense", "episodes": episodes, "seed": seed,
+            "return_mean": float(np.mean(returns)), "final_distance_m_mean": float(np.mean(distances)),
+            "returns": returns, "final_distance_m": distances, "targets": targets}
+
+
+def reacher_zero_action(episodes: int = 100, seed: int = REACHER_EVAL_SEED) -> dict:
+    """The reference of an arm that never moves: action 0 on ``reacher_eval``'s resets (dense
+    return, final fingertip distance). A policy that scores like this has not learned to reach."""
+    import gymnasium as gym
+
+    from trpl_ros.sim.mp_wrapper import episode_seed
+
+    env = gym.make("Reacher-v5")
+    returns, distances = [], []
+    try:
+        zero = np.zeros(env.action_space.shape, env.action_space.dtype)
+        for i in range(episodes):
+            env.reset(seed=episode_seed(seed, i))
+            total, done = 0.0, False
+            while not done:
+                _, reward, terminated, truncated, _ = env.step(zero)
+                total, done = total + float(reward), terminated or truncated
+            returns.append(total)
+            distances.append(_fingertip_distance(env))
+    finally:
+        env.close()
+    return {"episodes": episodes, "return_mean": float(np.mean(returns)), "final_distance_m_mean": float(np.mean(distances))}
+
+
+def summarize_reacher(figure: str, runs: dict[str, list[dict]]) -> dict:
+    """Reacher has no success flag: IQM and 95% CI over seeds of the dense evaluation return
+    (``reacher_eval``: the same 100 resets for every job) and of the final fingertip distance,
+    beside the training run's own final evaluation (20 episodes of the reward it was trained on:
+    sparse_sum's return equals the dense return), and the zero-action reference on the same resets.
+    Jobs still running (``"complete": false``) are left out and listed in ``incomplete_skipped``.
+    Ratios MP3-BB / PPO of both IQMs (returns are negative costs and distances errors, so below 1
+    means MP3-BB is better on both); ``ratios_vs`` has them against every other method stored
+    (e.g. a PPO variant such as ``ppo-g099``)."""
+    subject, (baseline,) = RATIOS[figure]
+    incomplete = {m: sorted(r["seed"] for r in rs if not r.get("complete", True)) for m, rs in runs.items()}
+    runs = {m: [r for r in rs if r.get("complete", True)] for m, rs in runs.items()}
+    methods = {}
+    for method, results in runs.items():
+        if not results:
+            continue
+        results = sorted(results, key=lambda r: r["seed"])
+        missing = [r["seed"] for r in results if "reacher_eval" not in r]
+        if missing:
+            raise SystemExit(f"{figure}/{method}: seeds {missing} have no reacher_eval; run "
+                             f"`bench/bench_mp3.py reacher-eval {figure}` first")
+        ret = np.array([r["reacher_eval"]["return_mean"] for r in results])
+        dist = np.array([r["reacher_eval"]["final_distance_m_mean"] for r in results])
+        own = np.array([r["final"]["eval/return_mean"] for r in results])
+        (ri, rlo, rhi), (di, dlo, dhi), (oi, olo, ohi) = iqm_ci(ret), iqm_ci(dist), iqm_ci(own)
+        methods[method] = {"seeds": [r["seed"] for r in results], "env_steps_per_seed": [r["env_steps"] for r in results],
+                           "dense_return_iqm": ri, "dense_return_ci95": [rlo, rhi], "dense_return_per_seed": ret.tolist(),
+                           "final_distance_m_iqm": di, "final_distance_m_ci95": [dlo, dhi],
+                           "final_distance_m_per_seed": dist.tolist(),
+                           "train_eval_return_iqm": oi, "train_eval_return_ci95": [olo, ohi],
+                           "train_eval_return_per_seed": own.tolist(),
+                           "wall_s_per_seed": [round(r.get("wall_s", float("nan")), 1) for r in results]}
+    episodes = sorted({r["reacher_eval"]["episodes"] for rs in runs.values() for r in rs})
+    ratio = lambda key: (methods[subject][key] / methods[baseline][key]  # noqa: E731
+                         if subject in methods and baseline in methods else float("nan"))
+    return {"figure": f"{figure}_{subject}_vs_{baseline}", "ratio": ratio("dense_return_iqm"),
+            "ratio_of": f"{subject} / {baseline} dense-return IQM (negative returns: < 1 = {subject} better)",
+            "ratio_final_distance": ratio("final_distance_m_iqm"),
+            "ratios_vs": {m: {"dense_return": methods[subject]["dense_return_iqm"] / v["dense_return_iqm"],
+                              "final_distance": methods[subject]["final_distance_m_iqm"] / v["final_distance_m_iqm"]}
+                          for m, v in methods.items() if m != subject and subject in methods},
+            "eval_episodes": episodes, "zero_action": reacher_zero_action(max(episodes)), "methods": methods,
+            "incomplete_skipped": {m: seeds for m, seeds in incomplete.items() if seeds}}
 
 
 def energy_png(out: Path, budget: int | None, path: Path, family: str) -> dict:
@@ -417,6 +577,8 @@ def main() -> int:
         p.add_argument("--out", type=Path, default=Path("bench/results/mp3"))
     for p in (run_p, all_p):
         p.add_argument("--eval-every", type=int, default=50, help="iterations between curve evaluations")
+        p.add_argument("--reacher-episodes", type=int, default=100,
+                       help="reacher figures: episodes of the dense reacher_eval of each finished job")
         p.add_argument("--workers", type=int, default=1,
                        help="rollout worker processes per MP job (one seed per core: 1; a job alone: the cores)")
     sw_p = sub.add_parser("switch-eval", help="evaluate a box-pushing checkpoint with and without the goal switch")
@@ -428,6 +590,11 @@ def main() -> int:
     ev_p.add_argument("checkpoint", type=Path)
     ev_p.add_argument("--episodes", type=int, default=100)
     ev_p.add_argument("--seed", type=int, default=12345, help="seed of the evaluation contexts")
+    re_p = sub.add_parser("reacher-eval", help="score a reacher figure's stored checkpoints on dense Reacher-v5")
+    re_p.add_argument("figure", choices=[f for f in JOBS if f in REACHER])
+    re_p.add_argument("--episodes", type=int, default=100)
+    re_p.add_argument("--again", action="store_true", help="also re-score jobs that have a reacher_eval")
+    re_p.add_argument("--out", type=Path, default=Path("bench/results/mp3"))
     tp_p = sub.add_parser("throughput", help="end-to-end train vs rollout-only env steps/s, same run")
     tp_p.add_argument("--config", default="mp3_box_pushing_dense.yaml")
     tp_p.add_argument("--iterations", type=int, default=25, help="iterations per block (one evaluation each)")
@@ -444,6 +611,17 @@ def main() -> int:
         return 0
     if args.cmd == "switch-eval":
         print(json.dumps(switch_eval(args.checkpoint, args.episodes, args.tasks)), flush=True)
+        return 0
+    if args.cmd == "reacher-eval":
+        for path in sorted((args.out / args.figure).glob("*_s*.json")):
+            result = json.loads(path.read_text())
+            if "reacher_eval" in result and not args.again:
+                continue
+            result["reacher_eval"] = reacher_eval(result, args.episodes)
+            result["reacher_eval"]["command"] = " ".join(["python", "bench/bench_mp3.py", *sys.argv[1:]])
+            path.write_text(json.dumps(result, indent=1))
+            print(json.dumps({"job": path.name, **{k: v for k, v in result["reacher_eval"].items()
+                                                   if not isinstance(v, list)}}), flush=True)
         return 0
     budget = int(args.steps) if args.steps else None
     if args.cmd in ("run", "all"):
@@ -470,6 +648,9 @@ def main() -> int:
                                        args.eval_every, previous, overrides, label,
                                        args.out / args.figure / "checkpoints" / f"{label}_s{seed}.safetensors",
                                        write, args.workers)
+                if args.figure in REACHER and result.get("complete", True):
+                    result["reacher_eval"] = reacher_eval(result, args.reacher_episodes)
+                result["command"] = " ".join(["python", "bench/bench_mp3.py", *sys.argv[1:]])
                 dest.write_text(json.dumps(result, indent=1))
                 print(json.dumps({"job": dest.name, "env_steps": result["env_steps"], **result["final"]}),
                       file=sys.stderr, flush=True)
@@ -478,6 +659,11 @@ def main() -> int:
     runs = load_results(args.out, args.figure)
     if not runs:
         raise SystemExit(f"no results under {args.out / args.figure}; run the jobs first")
+    if args.figure in REACHER:
+        if args.cmd == "summarize" and budget is not None:
+            raise SystemExit(f"summarize {args.figure}: --steps is not supported (reacher_eval scores the final checkpoint)")
+        print(json.dumps(summarize_reacher(args.figure, runs)), flush=True)
+        return 0
     print(json.dumps(summarize(args.figure, runs, budget, args.success_threshold)), flush=True)
     if args.cmd == "summarize" and args.curves_png:
         print(json.dumps(curves_png(args.out, args.figure, args.curves_png, args.methods)), flush=True)
