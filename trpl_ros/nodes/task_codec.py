@@ -211,7 +211,7 @@ class RewardBatchCodec:
                 and all(getattr(r, name) is None for r in rewards[:-1] for name in self._tail)):
             return np.concatenate([REWARD.pack(r) for r in rewards])
         rows = np.array([[getattr(r, name) for name in self._head] for r in rewards], dtype=np.float64).ravel()
-        return rows if tail[0] is None else np.concatenate([rows, np.array(tail, dtype=np.float64)])
+        return rows if not tail or tail[0] is None else np.concatenate([rows, np.array(tail, dtype=np.float64)])
 
     def _unpack(self, data: np.ndarray, n: int, extra: int, action: str) -> list[StepReward]:
         """``n`` records from ``data`` (``extra`` trailing last-step values): ``REWARD.unpack``'s
