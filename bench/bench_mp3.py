@@ -451,23 +451,36 @@ def curves_png(out: Path, figure: str, path: Path, methods: list[str] | None = N
     return {"figure": f"{figure}_curves", "png": str(path), "methods": summary}
 
 
-def own_eval(path: Path, episodes: int, seed: int) -> dict:
-    """A checkpoint on its own task: ``episodes`` mean-weight episodes whose contexts come from
-    ``seed`` (not the run's seed: the curve's 20 evaluation contexts are the ones it was
-    selected on), in this process. One line ``eval_episodes`` with the ``eval/*`` metrics."""
+def _skill_for_eval(path: Path):
+    """The experiment config, skill and metadata of checkpoint ``path``, and a function giving the
+    config for a task evaluated in this process (``num_workers=0``): what ``own_eval`` and
+    ``switch_eval`` share."""
     import dataclasses
 
     from trpl_ros.learning.checkpoint import load_checkpoint
     from trpl_ros.learning.mp3_skill import skill_from_parts
-    from trpl_ros.sim.mp3_wiring import evaluate_skill, experiment_config
+    from trpl_ros.sim.mp3_wiring import experiment_config
 
     tensors, meta = load_checkpoint(path)
     cfg = experiment_config(meta["config"])
     skill = skill_from_parts(tensors, meta, str(path))
-    c = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, num_workers=0))
+
+    def in_process(task: str):
+        return dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, name=task, num_workers=0))
+
+    return cfg, skill, meta, in_process
+
+
+def own_eval(path: Path, episodes: int, seed: int) -> dict:
+    """A checkpoint on its own task: ``episodes`` mean-weight episodes whose contexts come from
+    ``seed`` (not the run's seed: the curve's 20 evaluation contexts are the ones it was
+    selected on), in this process. One line ``eval_episodes`` with the ``eval/*`` metrics."""
+    from trpl_ros.sim.mp3_wiring import evaluate_skill
+
+    cfg, skill, meta, in_process = _skill_for_eval(path)
     return {"figure": "eval_episodes", "checkpoint": str(path), "task": cfg.task.name,
             "env_steps": meta.get("env_steps"), "episodes": episodes, "eval_seed": seed,
-            **evaluate_skill(c, skill, episodes, seed)}
+            **evaluate_skill(in_process(cfg.task.name), skill, episodes, seed)}
 
 
 def switch_eval(path: Path, episodes: int, tasks: list[str] | None = None) -> dict:
@@ -476,20 +489,11 @@ def switch_eval(path: Path, episodes: int, tasks: list[str] | None = None) -> di
     that moves after 20 % of the episode (an MP3-BB skill cannot react; thesis sec. 4.4).
     ``tasks`` replaces the second task (e.g. ``reach_dense`` for a skill trained on
     ``reach_sparse``: the same skill scored by another reward); the ratio is then of the last."""
-    import dataclasses
+    from trpl_ros.sim.mp3_wiring import evaluate_skill
 
-    from trpl_ros.sim.mp3_wiring import evaluate_skill, experiment_config
-    from trpl_ros.learning.checkpoint import load_checkpoint
-    from trpl_ros.learning.mp3_skill import skill_from_parts
-
-    tensors, meta = load_checkpoint(path)
-    cfg = experiment_config(meta["config"])
-    skill = skill_from_parts(tensors, meta, str(path))
+    cfg, skill, meta, in_process = _skill_for_eval(path)
     others = tasks or ["box_pushing_goal_switch"]
-    out = {}
-    for task in [cfg.task.name, *others]:
-        c = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, name=task, num_workers=0))
-        out[task] = evaluate_skill(c, skill, episodes, cfg.seed)
+    out = {task: evaluate_skill(in_process(task), skill, episodes, cfg.seed) for task in [cfg.task.name, *others]}
     own, other = out[cfg.task.name]["eval/success_rate"], out[others[-1]]["eval/success_rate"]
     return {"figure": "goal_switch_transfer" if tasks is None else "task_transfer", "checkpoint": str(path),
             "trained_on": cfg.task.name, "replan_every": cfg.task.replan_every, "iteration": meta.get("iteration"),
