@@ -45,15 +45,17 @@ def has_readers(pub) -> bool:
     return pub.get_subscription_count() > 0
 
 
-def subscription(node: Node, name: str, callback, topic: str | None = None, depth: int | None = None):
+def subscription(node: Node, name: str, callback, topic: str | None = None, depth: int | None = None,
+                 raw: bool = False):
     """A subscription for contract endpoint ``name`` with the contract's QoS; ``depth`` deepens the
     reader's history for a node that must see every message even when its executor lags (with
-    keep_last, a full reader history overwrites its oldest unread message)."""
+    keep_last, a full reader history overwrites its oldest unread message); ``raw`` hands the
+    callback the serialized bytes instead of a message (see ``nodes.cdr``)."""
     ep = endpoint(name)
     qos = ep.qos.profile()
     if depth is not None:
         qos.depth = max(int(depth), qos.depth)
-    return node.create_subscription(ep.msg_class(), topic or ep.name, callback, qos)
+    return node.create_subscription(ep.msg_class(), topic or ep.name, callback, qos, raw=raw)
 
 
 def learner_topic(learner_ns: str, name: str) -> str:

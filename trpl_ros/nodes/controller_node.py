@@ -20,7 +20,7 @@ import json
 
 from rclpy.node import Node
 
-from trpl_ros.nodes import common, convert, tracking
+from trpl_ros.nodes import cdr, common, convert, tracking
 from trpl_ros.nodes.contract import joint_names
 
 DEFAULTS = {
@@ -49,7 +49,7 @@ class ControllerNode(Node):
         self.cmd_out = convert.JointStateOut(self.names)
         self.diagnostics = tracking.TrackingDiagnostics(self, self.names)
         common.subscription(self, "joint_states", self.on_state)
-        common.subscription(self, "planner/joint_trajectory", self.on_trajectory)
+        common.subscription(self, "planner/joint_trajectory", self.on_trajectory, raw=True)
         common.stats_service(self, self.snapshot, rate_of="answered")
 
     def close(self) -> None:
@@ -87,7 +87,7 @@ class ControllerNode(Node):
 
     def on_trajectory(self, msg) -> None:
         try:
-            seg = convert.read_trajectory(msg, "planner/joint_trajectory", self.names)
+            seg = cdr.read_trajectory_bytes(msg, "planner/joint_trajectory", self.names)
         except convert.Rejected as err:
             self.refused.add("planner/joint_trajectory")
             self.warn(str(err))

@@ -47,7 +47,7 @@ from std_srvs.srv import Trigger
 from trpl_ros.learning.algorithms.mp3 import SegmentSampler
 from trpl_ros.learning.checkpoint import CheckpointError, read_meta
 from trpl_ros.learning.mp3_skill import load_skill
-from trpl_ros.nodes import common, convert, policy_auth
+from trpl_ros.nodes import cdr, common, convert, policy_auth
 from trpl_ros.nodes.contract import joint_names
 from trpl_ros.nodes.episode_record import encode_episode
 from trpl_ros.nodes.task_codec import OBSERVATION, REWARD, REWARDS
@@ -333,8 +333,8 @@ class PlannerNode(Node):
             ep["aborted_at"] = k
             self._finish_aborted()
             return
-        self.last_traj = convert.make_trajectory(seg.times_ns, seg.positions[0], seg.velocities[0],
-                                                 self.episode, self.names)
+        self.last_traj = cdr.trajectory_bytes(seg.times_ns, seg.positions[0], seg.velocities[0],
+                                              self.episode, self.names)
         self.pub_traj.publish(self.last_traj)
         self.latency_s.append(time.perf_counter() - t0)
         ep["last_des"] = (seg.positions[0, -1].copy(), seg.velocities[0, -1].copy())
@@ -466,7 +466,7 @@ def _warm_up(skill, task, names) -> None:
     weights = skill.act(obs, 0)
     seg = plan_segment(skill.mp, weights, 0, np.zeros((1, 7)), np.zeros((1, 7)), task,
                        segment_length(0, m["replan_every"], m["horizon"]))
-    convert.make_trajectory(seg.times_ns, seg.positions[0], seg.velocities[0], 0, names)
+    cdr.trajectory_bytes(seg.times_ns, seg.positions[0], seg.velocities[0], 0, names)
 
 
 def main(args=None) -> int:

@@ -109,7 +109,7 @@ from std_msgs.msg import String
 
 from trpl_ros.control import PDGravityController
 from trpl_ros.control.gains import select_gains
-from trpl_ros.nodes import common, convert, tracking
+from trpl_ros.nodes import cdr, common, convert, tracking
 from trpl_ros.nodes.contract import joint_names
 from trpl_ros.nodes.task_codec import OBSERVATION, REWARD, REWARDS, StepReward, TaskObservation
 from trpl_ros.robot import WORLD_FRAME
@@ -249,7 +249,7 @@ class SimNode(Node):
             self.pub_cmd = common.publisher(self, "joint_commands")
             self.cmd_out = convert.JointStateOut(self.names)
             self.diagnostics = tracking.TrackingDiagnostics(self, self.names)
-            common.subscription(self, "planner/joint_trajectory", self.on_trajectory)
+            common.subscription(self, "planner/joint_trajectory", self.on_trajectory, raw=True)
             # A one-shot wake: a zero-period timer kept cancelled and reset to run the loop once
             # more; not a guard condition, which rclpy 7.1.6's EventsExecutor refuses at spin.
             self.wake = self.create_timer(0.0, self._serial(self._run_composed))
@@ -510,7 +510,7 @@ class SimNode(Node):
         """control: composed: a planner's segment, for the tracker in this node's loop (checked
         outside the lock: the control loop waits only for the hand-over)."""
         try:
-            seg = convert.read_trajectory(msg, "planner/joint_trajectory", self.names)
+            seg = cdr.read_trajectory_bytes(msg, "planner/joint_trajectory", self.names)
         except convert.Rejected as err:
             with self.lock:
                 self.refused.add("planner/joint_trajectory")
