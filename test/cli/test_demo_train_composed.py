@@ -29,6 +29,7 @@ def test_the_demo_trains_from_composed_stacks_and_the_learner_counts_their_episo
     sim = params["/sim_node"]["ros__parameters"]
     assert sim["control"] == "composed" and sim["require_trajectory"] is True and sim["mode"] == "lockstep"
     assert sim["planner_feed"] == "segment"  # the planner hears once per segment
+    assert sim["executor"] == "events"  # the faster executor (bit-identical: test_node_segment_feed)
     # Every episode of both iterations came over /learner/episodes: reach has one 150-step segment
     # per episode, 8 per iteration.
     with open(out / "train" / "progress.csv") as f:

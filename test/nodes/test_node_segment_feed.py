@@ -24,16 +24,18 @@ SEED = 7
 DT_NS = 20_000_000  # box pushing's control step, 0.02 s
 
 
-@pytest.mark.parametrize("diagnostics", [False, True], ids=["stretches", "step_by_step"])
+@pytest.mark.parametrize("diagnostics, executor", [(False, "single"), (False, "events"), (True, "single")],
+                         ids=["stretches", "stretches_events", "step_by_step"])
 def test_a_segment_fed_composed_episode_equals_the_in_process_rollout(spawn, python, probe, tmp_path, repo_root,
-                                                                      diagnostics):
+                                                                      diagnostics, executor):
     # Without per-step diagnostics the sim runs each segment as one stretch (advance_tracking +
-    # one score); with them step by step. Both must give the in-process episode.
+    # one score); with them step by step. Both must give the in-process episode, and so must the
+    # events executor the training stacks run the sim with (cli/demo_train.py).
     ckpt = tmp_path / "policy.safetensors"
     cfg = make_checkpoint(ckpt, repo_root, TASK, HORIZON)
     sim = spawn("sim", *node_cmd(python, "sim_node", task=TASK, task_overrides={"horizon": HORIZON}, auto_start=False,
                                  control="composed", require_trajectory=True, planner_feed="segment",
-                                 publish_diagnostics=diagnostics, log_episodes=diagnostics))
+                                 publish_diagnostics=diagnostics, log_episodes=diagnostics, executor=executor))
     p = probe()
     records = p.record("learner/episodes")
     got = {name: p.record(name) for name in ("joint_states", "task/observation", "task/reward", "task/rewards")}

@@ -89,7 +89,7 @@ def train_with_learner(experiment: Path, overrides: list[str], run_dir: Path, ti
             tracker = {"gains": "task", "require_trajectory": True, "publish_diagnostics": False}
             params[_node_name(ns, "sim_node")] = {"ros__parameters": {
                 "task": task, "task_overrides": task_overrides, "mode": "lockstep", "auto_start": False, "seed": seed + s,
-                "log_episodes": False,
+                "log_episodes": False, "executor": "events",
                 **({"control": "composed", "planner_feed": "segment", **tracker} if control == "composed" else {})}}
             if control == "topics":
                 params[_node_name(ns, "controller_node")] = {"ros__parameters": {
