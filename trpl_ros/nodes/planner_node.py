@@ -356,17 +356,24 @@ class PlannerNode(Node):
             self.refused.add("task/rewards")
             self.warn(str(err))
             return
-        for reward in rewards:
-            self._take_reward(episode, reward)
+        self._take_rewards(episode, rewards)
 
     def _take_reward(self, episode: int, reward) -> None:
+        self._take_rewards(episode, (reward,))
+
+    def _take_rewards(self, episode: int, rewards) -> None:
+        """Rewards of the running episode, in step order (one per step, or a segment's batch)."""
         if not self.busy or episode != self.episode or self.ep["done"]:
             return
-        self.ep["rewards"][reward.step] = reward
+        store = self.ep["rewards"]
+        for reward in rewards:
+            store[reward.step] = reward
+            if reward.ends_episode:
+                self.progress_at = time.monotonic()
+                self._finish(reward.step)
+                return  # the episode is over: later rewards are not its own
         self.progress_at = time.monotonic()
-        if reward.ends_episode:
-            self._finish(reward.step)
-        elif self.ep["aborted_at"] is not None:
+        if self.ep["aborted_at"] is not None:
             self._finish_aborted()
 
     def _finish_aborted(self) -> None:
