@@ -1,6 +1,7 @@
-"""The small-batch diagonal path (``_small_diag``, NumPy, one fused autograd Function) against
-the general torch path: same values (to rounding), gradients, masks, fallbacks and counters, and
-the bounds met to 1e-10 on extreme inputs, at every batch size it takes."""
+"""The small-batch diagonal path (``_small_diag``: numba-compiled kernels in one fused autograd
+Function) against the general torch path: same values (to rounding), gradients, masks,
+fallbacks and counters, and the bounds met to 1e-10 on extreme inputs, at every batch size it
+takes."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ import math
 import pytest
 import torch
 
-from trpl_ros.learning.projections import (_small_diag, cov_distance, mean_distance, project_with_stats,
-                                            trust_region_loss)
+from trpl_ros.learning.projections import (_small_diag, cov_distance, kl_dual_solver, mean_distance,
+                                            project_with_stats, trust_region_loss)
 
 F64 = torch.float64
 KINDS = ("kl", "w2", "frob")
@@ -94,6 +95,76 @@ def test_small_path_fallbacks_batch_shape_and_dtype(monkeypatch, kind, dtype):
     flat = small[1].reshape(24, 4)
     assert torch.equal(flat[2], old_cov.reshape(24, 4)[2].to(dtype))
     assert bool((small[4].reshape(24, 4)[[2, 5, 7]] == 0).all())
+
+
+def _mixed_rows(n, dim, seed):
+    """Inactive, active (mildly to extremely) and unusable rows, per-state tensor bounds."""
+    mean, cov, old_mean, old_cov = _inputs(n, dim, seed)
+    gen = torch.Generator().manual_seed(seed + 1)
+    scale = _log_uniform(gen, 1e-3, 30.0, n, 1)  # from far inside to far outside both bounds
+    mean = old_mean + scale.sqrt() * (mean - old_mean)
+    cov = old_cov * (cov / old_cov) ** scale
+    cov[3, 0] = float("nan")
+    cov[5, dim - 1] = 0.0
+    mean[7, 0] = float("-inf")
+    return mean, cov, old_mean, old_cov, _log_uniform(gen, 1e-4, 0.1, n), _log_uniform(gen, 1e-5, 0.1, n)
+
+
+@pytest.mark.parametrize("kind,halley_steps", [("kl", 2), ("kl", 0), ("w2", 2), ("frob", 2)])
+@pytest.mark.parametrize("dim", [1, 17])
+def test_compiled_kernels_match_general_path_on_mixed_rows(monkeypatch, kind, dim, halley_steps):
+    """Tight agreement (1e-12, gradients 1e-10) of the compiled path with the torch one on rows
+    of every kind; with no Halley steps every active KL state is left to the bracketing solver
+    (the compiled path's rejected-state completion)."""
+    monkeypatch.setattr(_small_diag, "HALLEY_STEPS", halley_steps)
+    monkeypatch.setattr(kl_dual_solver, "HALLEY_STEPS", halley_steps)
+    n = 96
+    mean, cov, old_mean, old_cov, eps_mu, eps_cov = _mixed_rows(n, dim, seed=dim + 10 * halley_steps)
+    small, general = _both_paths(monkeypatch, kind, mean, cov, old_mean, old_cov, eps_mu, eps_cov)
+    stats = small[2]
+    assert stats == general[2] and stats.fallbacks == 3
+    assert 0 < stats.mean_projected < n - 3 and 0 < stats.cov_projected < n - 3
+    if kind == "kl":
+        assert stats.solver_iterations > halley_steps if halley_steps == 0 else stats.solver_iterations >= 2
+    for a, b in zip(small[:2], general[:2]):
+        _close(a, b, 1e-12)
+    for a, b in zip(small[3:], general[3:]):
+        _close(a, b, 1e-10)
+    pm, pc, _, gm, gc = small
+    drop = torch.zeros(n, dtype=torch.bool)
+    drop[[3, 5, 7]] = True
+    assert torch.equal(pm[drop], old_mean[drop]) and torch.equal(pc[drop], old_cov[drop])
+    assert bool((gm[drop] == 0).all()) and bool((gc[drop] == 0).all())
+    keep = ~drop
+    usable_mean = torch.where(drop[:, None], old_mean, mean)
+    usable_cov = torch.where(drop[:, None], old_cov, cov)
+    mean_inside = ~(mean_distance(kind, usable_mean, old_mean, old_cov) > eps_mu) & keep
+    cov_inside = ~(cov_distance(kind, usable_cov, old_cov) > eps_cov) & keep
+    assert bool(mean_inside.any()) and bool(cov_inside.any())
+    assert torch.equal(pm[mean_inside], mean[mean_inside]) and torch.equal(pc[cov_inside], cov[cov_inside])
+    assert float((mean_distance(kind, pm, old_mean, old_cov) / eps_mu)[keep].max()) <= 1 + 1e-10
+    ratio = (cov_distance(kind, pc, old_cov) / eps_cov)[keep]
+    assert float(ratio.max()) <= 1 + 1e-10
+    if kind == "kl":
+        active = ~cov_inside & keep
+        assert float((ratio[active[keep]] - 1).abs().max()) <= 1e-10
+
+
+def test_small_path_checks_and_double_backward():
+    mean, cov, old_mean, old_cov = _inputs(4, 3, seed=2)
+    bad = old_mean.clone()
+    bad[1, 2] = float("nan")
+    with pytest.raises(ValueError, match=r"old_mean: expected finite values"):
+        project_with_stats("kl", mean, cov, bad, old_cov, 0.01, 0.01)
+    bad = old_cov.clone()
+    bad[2, 0] = 0.0
+    with pytest.raises(ValueError, match=r"old_cov: expected positive variances"):
+        project_with_stats("w2", mean, cov, old_mean, bad, 0.01, 0.01)
+    m, c = mean.clone().requires_grad_(), cov.clone().requires_grad_()
+    pm, pc, _ = project_with_stats("kl", m, c, old_mean, old_cov, 1e-3, 1e-3)
+    grads = torch.autograd.grad((pm.square().sum() + pc.sum()), (m, c), create_graph=True)
+    with pytest.raises(RuntimeError):  # the written-out backward is not differentiable
+        grads[0].sum().backward()
 
 
 @pytest.mark.parametrize("kind", KINDS)

@@ -1,11 +1,13 @@
-"""The diagonal projection layer on the CPU: one fused autograd Function in NumPy.
+"""The diagonal projection layer on the CPU: one fused autograd Function over compiled loops.
 
 Written for small batches, where the general path's cost is fixed, not per state:
 some sixty torch ops (a few microseconds each), a dozen host synchronisations and an autograd
 graph of twenty nodes, about 0.7 ms for KL at 32 x 17 against a few microseconds of arithmetic.
-Here the same maths (the same formulas, float64, the same masks, fallbacks and counters) runs on
-NumPy views of the inputs (an op costs about 1 us, no host synchronisation, no graph), and mean
-and covariance come out of one Function with the backward written out:
+Here the same maths (the same formulas, float64, the same masks, fallbacks and counters) runs in
+the numba kernels of :mod:`_diag_kernels` on NumPy views of the inputs: one forward call and one
+backward call, each a single pass over the states (no host synchronisation, no graph; before
+them, the same formulas as some hundred NumPy calls of about 1 us each), and mean and
+covariance come out of one Function with the backward written out:
 
 * mean, Frobenius (``x~ = (1 - k) x_o + k x``, ``k = sqrt(eps / d)``, ``d = c sum m (x - x_o)^2``
   with the metric ``m``): ``dL/dx = k g - k c (sum g (x - x_o)) m (x - x_o) / d``;
@@ -14,6 +16,8 @@ and covariance come out of one Function with the backward written out:
 
 States inside a bound get ``g`` (the output is the input there), fallback states 0.
 The bracketing solver (torch) still takes the rare states the fast path's guard rejects.
+numba is imported, and its kernels loaded from the cache (compiled on a machine's first use),
+on the first call.
 """
 
 from __future__ import annotations
@@ -22,25 +26,24 @@ import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 
-from trpl_ros.learning.projections.kl_dual_solver import (_LOG_HALF, GUARD_TOL, HALLEY_STEPS,
+from trpl_ros.learning.projections.kl_dual_solver import (GUARD_TOL, HALLEY_STEPS,
                                                           solve_interpolation)
 
 SMALL_MAX_ENTRIES = 1 << 17
 """Diagonal CPU batches of at most this many ``n d`` entries take this path whatever the thread
-count (one thread, 4,096 x 17 forward + backward: 4.0 ms here against 5.9 ms for the torch path;
-32 x 17: 0.22 against 0.7 ms)."""
+count (KL, one thread, forward + backward, min over repetitions on a loaded 2-core machine:
+4,096 x 17 6.5 ms against 10.2 ms for the torch path; 32 x 17: 0.38 against 2.3 ms)."""
 ONE_THREAD_MAX_ENTRIES = 1 << 24
-"""With one torch thread, up to this many (65,536 x 17, one thread: 85 ms against 128 ms); the
-torch path may win beyond :data:`SMALL_MAX_ENTRIES` only by parallelising over threads."""
+"""With one torch thread, up to this many (65,536 x 17, KL, one thread: 127 ms against 209 ms);
+the torch path may win beyond :data:`SMALL_MAX_ENTRIES` only by parallelising over threads."""
 
 _DTYPES = (torch.float32, torch.float64)
-_TINY = np.finfo(np.float64).tiny
 
 
 def applies(mean: torch.Tensor, cov: torch.Tensor, old_mean: torch.Tensor, old_cov: torch.Tensor,
             diag: bool) -> bool:
-    return (diag and mean.dtype in _DTYPES and cov.dtype in _DTYPES and mean.device.type == "cpu" and cov.device.type == "cpu"
-            and old_mean.device.type == "cpu" and old_cov.device.type == "cpu"
+    return (diag and mean.dtype in _DTYPES and cov.dtype in _DTYPES and mean.is_cpu and cov.is_cpu
+            and old_mean.is_cpu and old_cov.is_cpu
             and (mean.numel() <= SMALL_MAX_ENTRIES
                  or (mean.numel() <= ONE_THREAD_MAX_ENTRIES and torch.get_num_threads() == 1)))
 
@@ -53,12 +56,26 @@ def _np64(tensor: torch.Tensor) -> np.ndarray:
     return array if array.dtype == np.float64 else array.astype(np.float64)
 
 
-def _bound(name: str, bound, batch_shape: torch.Size) -> np.ndarray | float:
-    """``check_bound`` without the tensors: a float stays a float, a tensor becomes [n]."""
+def _rows64(tensor: torch.Tensor, dim: int) -> np.ndarray:
+    """A C-contiguous float64 ``[n, d]`` array of ``tensor`` (a view where it already is one)."""
+    if tensor.dtype != torch.float64:
+        tensor = tensor.to(torch.float64)
+    array = (tensor.detach() if tensor.requires_grad else tensor).numpy()
+    if array.ndim != 2:
+        array = array.reshape(-1, dim)
+    return array if array.flags.c_contiguous else np.ascontiguousarray(array)
+
+
+_NO_BOUNDS = np.empty(0)
+
+
+def _bound(name: str, bound, batch_shape: torch.Size) -> tuple[np.ndarray, float]:
+    """``check_bound`` without the tensors, as the kernels take it: ``(empty, value)`` for a
+    float, ``(float64 [n], 0)`` for a tensor or other value."""
     if isinstance(bound, (float, int)) and not isinstance(bound, bool):
         if not (0.0 < float(bound) < float("inf")):
             raise ValueError(f"{name}: expected a finite bound > 0, got {bound!r}")
-        return float(bound)
+        return _NO_BOUNDS, float(bound)
     if isinstance(bound, torch.Tensor):
         value = _np64(bound.cpu())
     else:
@@ -74,64 +91,19 @@ def _bound(name: str, bound, batch_shape: torch.Size) -> np.ndarray | float:
     with np.errstate(invalid="ignore"):
         if not (np.all(value > 0) and np.all(np.isfinite(value))):
             raise ValueError(f"{name}: expected finite bounds > 0")
-    return value.reshape(-1)
+    return np.ascontiguousarray(value.reshape(-1)), 0.0
 
 
-def _shrink(dist: np.ndarray, bound) -> tuple[np.ndarray, np.ndarray]:
-    """``shrink_factor``: ``k = sqrt(eps / dist)`` where ``dist > eps`` (else exactly 1:
-    ``sqrt(eps / eps)``), and the mask."""
-    mask = dist > bound
-    return np.sqrt(bound / np.where(mask, dist, bound)), mask
+_KERNELS = None
 
 
-def _solve_kl(a: np.ndarray, bound, kl_full: np.ndarray, active: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """``solve_dual`` for ``a [n, d]``: ``s* [n]`` (1 where not ``active``), ``1 / t`` there
-    [n, d], iterations and unconverged states (those of the bracketing fallback). Every row is iterated (no gathers:
-    at these sizes an op costs the same for all rows or a few); inactive ones are discarded."""
-    log_eps = np.log(bound)
-    sum_a2 = np.maximum(np.einsum("ij,ij->i", a, a), _TINY)
-    lo = np.minimum(0.5 * (log_eps - np.log(sum_a2)), _LOG_HALF)
-    c2 = 0.25 * sum_a2
-    eps_beta = bound * (c2 / np.maximum(kl_full, _TINY) - 1.0)
-    s0 = (eps_beta + np.sqrt(eps_beta * eps_beta + 4.0 * c2 * bound)) / (2.0 * c2)
-    v = np.maximum(np.minimum(np.log(s0), 0.0), lo)
-    for _ in range(HALLEY_STEPS):
-        x = a * np.exp(v)[:, None]
-        inv_t = 1.0 / (1.0 + x)
-        u = x * inv_t
-        terms = np.log1p(x)
-        terms -= u
-        kl = np.maximum(0.5 * terms.sum(-1), _TINY)
-        u *= u
-        g1 = 0.5 * u.sum(-1) / kl
-        newton = (np.log(kl) - log_eps) / g1
-        # Halley: divide the Newton step by 1 - F F'' / (2 F'^2), never by less than 1/2.
-        shrink = np.maximum(1.0 - 0.5 * newton * (np.einsum("ij,ij->i", u, inv_t) / kl - g1 * g1) / g1,
-                            0.5)
-        v = np.minimum(np.maximum(v - newton / shrink, lo), 0.0)
-    s = np.where(active, np.exp(v), 1.0)
-    x = a * s[:, None]
-    inv_t = 1.0 / (1.0 + x)
-    terms = np.log1p(x)
-    terms -= x * inv_t
-    kl = 0.5 * terms.sum(-1)
-    rejected = active & ~(np.abs(np.log(np.maximum(kl, _TINY)) - log_eps) <= GUARD_TOL)
-    if not rejected.any():
-        return s, inv_t, HALLEY_STEPS, 0
-    idx = np.flatnonzero(rejected)
-    bound_t = torch.from_numpy(np.broadcast_to(bound, s.shape)[idx].copy())
-    s_slow, info = solve_interpolation(torch.from_numpy(a[idx] + 1.0), bound_t,
-                                       torch.from_numpy(kl_full[idx]))
-    s[idx] = s_slow.numpy()
-    return s, 1.0 / (1.0 + a * s[:, None]), HALLEY_STEPS + info.iterations, info.unconverged
-
-
-def _shrink_backward(g, k, mask, delta, metric_delta, coef, dist):
-    """``dL/dx`` of ``x~ = (1 - k) x_o + k x``, ``k = sqrt(eps / (coef sum delta metric_delta))``
-    where ``mask``; exactly ``g`` elsewhere (there ``k = 1`` and the second term is 0)."""
-    inner = np.where(mask, np.einsum("ij,ij->i", g, delta) * k * coef / dist, 0.0)
-    return k[:, None] * g - inner[:, None] * metric_delta
+def _kernels():
+    """The compiled kernels, imported (numba and, once per machine, compiled) on first use."""
+    global _KERNELS
+    if _KERNELS is None:
+        from trpl_ros.learning.projections import _diag_kernels
+        _KERNELS = _diag_kernels
+    return _KERNELS
 
 
 def _to_torch(array: np.ndarray, dtype: torch.dtype, shape: torch.Size) -> torch.Tensor:
@@ -140,9 +112,12 @@ def _to_torch(array: np.ndarray, dtype: torch.dtype, shape: torch.Size) -> torch
     return out if out.shape == shape else out.reshape(shape)
 
 
+_KIND_CODES = {"kl": 0, "w2": 1, "frob": 2}  # _diag_kernels.KIND_*
+
+
 class _Fused(torch.autograd.Function):
-    """Outputs precomputed by :func:`project_small` (passed in ``fwd``); backward from its
-    saved NumPy arrays."""
+    """Outputs precomputed by :func:`project_small` (passed in ``fwd``); the backward by one
+    kernel call from the saved work array."""
 
     @staticmethod
     def forward(ctx, mean, cov, fwd):
@@ -150,38 +125,24 @@ class _Fused(torch.autograd.Function):
         return fwd.out_mean, fwd.out_cov
 
     @staticmethod
-    @once_differentiable
     def backward(ctx, grad_mean, grad_cov):
+        if torch.is_grad_enabled():  # create_graph=True: a second backward must raise
+            return _Fused._backward_once(ctx, grad_mean, grad_cov)
+        return _Fused._backward(ctx, grad_mean, grad_cov)
+
+    @staticmethod
+    def _backward(ctx, grad_mean, grad_cov):
         f = ctx.fwd
-        gm = gc = None
-        with np.errstate(all="ignore"):
-            if ctx.needs_input_grad[0] and grad_mean is not None:
-                g = _np64(grad_mean.reshape(-1, f.dim))
-                out = _shrink_backward(g, f.k_mu, f.mask_mu, f.delta_mu, f.md_mu, f.coef_mu, f.dist_mu)
-                if f.drop is not None:
-                    out[f.drop] = 0.0
-                gm = _to_torch(out, f.mean_dtype, f.mean_shape)
-            if ctx.needs_input_grad[1] and grad_cov is not None:
-                g = _np64(grad_cov.reshape(-1, f.dim))
-                m = f.mask_cov
-                if f.kind == "frob":
-                    out = _shrink_backward(g, f.k_cov, m, f.delta_cov, f.delta_cov, 1.0, f.dist_cov)
-                elif f.kind == "w2":
-                    out = _shrink_backward(2.0 * f.proj_std * g, f.k_cov, m, f.delta_cov, f.md_cov,
-                                           1.0, f.dist_cov)
-                    out = np.where(m[:, None], out * (0.5 / f.std), g)
-                elif not f.any_cov:
-                    out = g.copy()  # g may view an expanded (stride 0) gradient
-                else:
-                    gp = g * f.proj_cov
-                    c = np.where(f.mask_cov, np.einsum("ij,ij->i", gp, f.w) / f.sum_w2, 0.0)
-                    gp -= f.w * c[:, None]
-                    gp *= f.s[:, None]
-                    out = np.where(m[:, None], (f.proj_cov / f.cov64 / f.cov64) * gp, g)
-                if f.drop is not None:
-                    out[f.drop] = 0.0
-                gc = _to_torch(out, f.cov_dtype, f.cov_shape)
-        return gm, gc, None
+        want_mean = ctx.needs_input_grad[0] and grad_mean is not None
+        want_cov = ctx.needs_input_grad[1] and grad_cov is not None
+        # A part not wanted goes in (and comes back) as an empty [0, d] array.
+        gm, gc = _KERNELS.backward(_KIND_CODES[f.kind],
+                                   _rows64(grad_mean, f.dim) if want_mean else np.empty((0, f.dim)),
+                                   _rows64(grad_cov, f.dim) if want_cov else np.empty((0, f.dim)), f.work)
+        return (_to_torch(gm, f.mean_dtype, f.mean_shape) if want_mean else None,
+                _to_torch(gc, f.cov_dtype, f.cov_shape) if want_cov else None, None)
+
+    _backward_once = staticmethod(once_differentiable(_backward.__func__))
 
 
 class _Forward:
@@ -192,100 +153,45 @@ def project_small(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mean: to
                   old_cov: torch.Tensor, mean_bound, cov_bound):
     """``project_with_stats`` for diagonal CPU batches; the same results, checks and counters.
     Returns ``(proj_mean, proj_cov, counts)`` with ``counts`` the ProjectionStats fields."""
-    batch_shape, dim = mean.shape[:-1], mean.shape[-1]
-    eps_mu = _bound("mean_bound", mean_bound, batch_shape)
-    eps_cov = _bound("cov_bound", cov_bound, batch_shape)
-    om = _np64(old_mean).reshape(-1, dim)
-    oc = _np64(old_cov).reshape(-1, dim)
-    m64 = _np64(mean).reshape(-1, dim)
-    c64 = _np64(cov).reshape(-1, dim)
+    dim = mean.shape[-1]
+    batch_shape = mean.shape[:-1]
+    mu_a, mu_s = _bound("mean_bound", mean_bound, batch_shape)
+    cov_a, cov_s = _bound("cov_bound", cov_bound, batch_shape)
+    om, oc = _rows64(old_mean, dim), _rows64(old_cov, dim)
+    m64, c64 = _rows64(mean, dim), _rows64(cov, dim)
+    k = _kernels()
+    if kind == "kl":
+        out_mean, out_cov, work, status, n_mean, n_cov, fallbacks, any_cov, rejected = k.forward_kl(
+            m64, c64, om, oc, mu_a, mu_s, cov_a, cov_s, HALLEY_STEPS, GUARD_TOL)
+    else:
+        out_mean, out_cov, work, status, n_mean, n_cov, fallbacks, any_cov, rejected = k.forward_shrink(
+            kind == "frob", m64, c64, om, oc, mu_a, mu_s, cov_a, cov_s)
+    if status:
+        if status == k.STATUS_OLD_MEAN:
+            raise ValueError("old_mean: expected finite values [*B, d]")
+        raise ValueError("old_cov: expected positive variances [*B, d]")
+    iterations = unconverged = 0
+    if any_cov and kind == "kl":
+        iterations = HALLEY_STEPS
+        if rejected:  # the rare states the guard rejects: the bracketing solver
+            n = om.shape[0]
+            rows = work[k.N_SAVE_KL * n * dim:].reshape(k.N_ROWS, n)
+            idx = np.flatnonzero(rows[k.R_REJ])
+            a = work[:k.N_SAVE_KL * n * dim].reshape(k.N_SAVE_KL, n, dim)[k.S_W][idx]
+            eps = cov_a[idx] if cov_a.shape[0] else np.full(idx.shape, cov_s)
+            s_slow, info = solve_interpolation(torch.from_numpy(a + 1.0), torch.from_numpy(eps),
+                                               torch.from_numpy(rows[k.R_DC][idx]))
+            more_mean, more_cov, more_fallbacks = k.kl_finish(
+                idx, np.ascontiguousarray(s_slow.numpy()), c64, om, oc, out_mean, out_cov, work)
+            n_mean, n_cov, fallbacks = n_mean + more_mean, n_cov + more_cov, fallbacks + more_fallbacks
+            iterations, unconverged = iterations + info.iterations, info.unconverged
     f = _Forward()
-    f.kind, f.dim = kind, dim
+    f.kind, f.dim, f.work = kind, dim, work
     f.mean_shape, f.cov_shape, f.mean_dtype, f.cov_dtype = mean.shape, cov.shape, mean.dtype, cov.dtype
-    usable = None  # all usable
-    with np.errstate(all="ignore"):
-        # One check for the common case (everything finite, every variance positive) ...
-        all_good = oc.size == 0 or (np.isfinite(om.sum() + oc.sum() + m64.sum() + c64.sum())
-                                    and min(oc.min(), c64.min()) > 0)
-        if not all_good:  # ... then which one failed
-            if not np.isfinite(om.sum()):
-                raise ValueError("old_mean: expected finite values [*B, d]")
-            if not (oc.min() > 0) or not np.isfinite(oc.sum()):
-                raise ValueError("old_cov: expected positive variances [*B, d]")
-            usable = np.isfinite(m64.sum(-1) + c64.sum(-1)) & (c64.min(-1, initial=np.inf) > 0)
-            # Compute on the old values there: forward and backward stay finite.
-            m64 = np.where(usable[:, None], m64, om)
-            c64 = np.where(usable[:, None], c64, oc)
-
-        # Mean (all kinds): Mahalanobis under the old variances, times 0.5 for the KL.
-        # Inside the bound k = 1 exactly, so (1 - k) x_o + k x is x itself, bit for bit.
-        coef = 0.5 if kind == "kl" else 1.0
-        inv_oc = 1.0 / oc
-        delta = m64 - om
-        md = delta * inv_oc
-        dist_mu = coef * np.einsum("ij,ij->i", delta, md)
-        k_mu, mask_mu = _shrink(dist_mu, eps_mu)
-        proj_mean = (1.0 - k_mu)[:, None] * om + k_mu[:, None] * m64
-        f.k_mu, f.mask_mu, f.delta_mu, f.md_mu, f.coef_mu, f.dist_mu = (k_mu, mask_mu, delta, md,
-                                                                        coef, dist_mu)
-        iterations = unconverged = 0
-        if kind == "frob":
-            dc = c64 - oc
-            dist = np.einsum("ij,ij->i", dc, dc)
-            k_cov, mask_cov = _shrink(dist, eps_cov)
-            proj_cov = (1.0 - k_cov)[:, None] * oc + k_cov[:, None] * c64
-            f.k_cov, f.delta_cov, f.dist_cov = k_cov, dc, dist
-        elif kind == "w2":
-            std, old_std = np.sqrt(c64), np.sqrt(oc)
-            ds = std - old_std
-            md_cov = ds * inv_oc
-            dist = np.einsum("ij,ij->i", ds, md_cov)
-            k_cov, mask_cov = _shrink(dist, eps_cov)
-            proj_std = (1.0 - k_cov)[:, None] * old_std + k_cov[:, None] * std
-            proj_cov = np.where(mask_cov[:, None], proj_std * proj_std, c64)
-            f.k_cov, f.delta_cov, f.dist_cov, f.md_cov = k_cov, ds, dist, md_cov
-            f.std, f.proj_std = std, proj_std
-        else:
-            rho = c64 / oc
-            y = rho - 1.0
-            terms = np.log1p(y)
-            terms -= y
-            dist = -0.5 * terms.sum(-1)
-            mask_cov = dist > eps_cov
-            if mask_cov.any():
-                a = -(y / rho)  # 1/rho - 1 without the cancellation of 1/rho near 1
-                s, inv_t, iterations, unconverged = _solve_kl(a, eps_cov, dist, mask_cov)
-                proj_cov = np.where(mask_cov[:, None], oc * inv_t, c64)
-                w = a * inv_t
-                f.s, f.w, f.sum_w2 = s, w, np.maximum(np.einsum("ij,ij->i", w, w), _TINY)
-                # Saved for the backward: copies, so that an in-place change of the input or of the
-                # output (which would be a view of proj_cov) cannot alter the gradient.
-                f.proj_cov, f.cov64 = proj_cov.copy(), c64.copy()
-            else:
-                proj_cov = c64
-        f.mask_cov, f.any_cov = mask_cov, bool(mask_cov.any())
-        keep = usable
-        if not np.isfinite(proj_mean.sum() + proj_cov.sum()):
-            finite = np.isfinite(proj_mean.sum(-1) + proj_cov.sum(-1))
-            keep = finite if keep is None else keep & finite
-        f.drop = None if keep is None or keep.all() else ~keep
-    out_mean = proj_mean.astype(m64.dtype if mean.dtype == torch.float64 else np.float32, copy=False)
-    out_cov = proj_cov.astype(c64.dtype if cov.dtype == torch.float64 else np.float32, copy=False)
-    if f.drop is not None:  # fallbacks: the old distribution, in the new one's dtype
-        out_mean = np.where(keep[:, None], out_mean, om.astype(out_mean.dtype))
-        out_cov = np.where(keep[:, None], out_cov, oc.astype(out_cov.dtype))
     f.out_mean = _to_torch(out_mean, mean.dtype, mean.shape)
     f.out_cov = _to_torch(out_cov, cov.dtype, cov.shape)
-    n = mask_mu.shape[0]
-    if f.drop is None:
-        counts = dict(n_states=n, mean_projected=int(np.count_nonzero(mask_mu)),
-                      cov_projected=int(np.count_nonzero(mask_cov)), fallbacks=0,
-                      unconverged=unconverged, solver_iterations=iterations)
-    else:
-        counts = dict(n_states=n, mean_projected=int(np.count_nonzero(mask_mu & keep)),
-                      cov_projected=int(np.count_nonzero(mask_cov & keep)),
-                      fallbacks=int(np.count_nonzero(f.drop)),
-                      unconverged=unconverged, solver_iterations=iterations)
+    counts = dict(n_states=om.shape[0], mean_projected=n_mean, cov_projected=n_cov,
+                  fallbacks=fallbacks, unconverged=unconverged, solver_iterations=iterations)
     if torch.is_grad_enabled() and (mean.requires_grad or cov.requires_grad):
         proj_mean_t, proj_cov_t = _Fused.apply(mean, cov, f)
     else:
