@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
 ARGS ?=
 
-.PHONY: setup setup-metaworld setup-sb3 test demo lock clean
+.PHONY: setup setup-metaworld setup-sb3 warm test demo lock clean
 
 setup:
 	@scripts/setup.sh
@@ -17,10 +17,15 @@ setup-metaworld: setup
 setup-sb3: setup
 	$(VENV)/bin/pip install --no-deps -r requirements-sb3.txt
 
-test: setup
+# The projection's compiled kernels (numba, cached next to the source): about 20 s on a machine's
+# first use, then 1-2 s to load; done here so that no test or training step pays for it.
+warm: setup
+	@$(PY) -c "from trpl_ros.learning.projections._small_diag import warm_up; print(f'warm: projection kernels ready ({warm_up():.1f} s)')"
+
+test: warm
 	@scripts/ros_sandbox.sh $(PY) -m pytest test $(PYTEST_ARGS)
 
-demo: setup
+demo: warm
 	@scripts/ros_sandbox.sh $(PY) -m trpl_ros.cli.demo $(ARGS)
 
 lock:

@@ -24,8 +24,10 @@ def test_the_two_commands_come_first_and_ci_runs_the_test_command():
 
 def test_make_targets_run_the_suite_and_the_demo_in_the_ros_sandbox():
     makefile = (REPO_ROOT / "Makefile").read_text()
-    test_recipe = re.search(r"^test: setup\n\t(.*)$", makefile, re.M).group(1)
-    demo_recipe = re.search(r"^demo: setup\n\t(.*)$", makefile, re.M).group(1)
+    # test and demo set up .venv (through warm: the projection kernels, compiled once per machine).
+    assert re.search(r"^warm: setup\n\t.*warm_up\(\)", makefile, re.M)
+    test_recipe = re.search(r"^test: warm\n\t(.*)$", makefile, re.M).group(1)
+    demo_recipe = re.search(r"^demo: warm\n\t(.*)$", makefile, re.M).group(1)
     assert "scripts/ros_sandbox.sh" in test_recipe and "-m pytest test" in test_recipe
     assert "scripts/ros_sandbox.sh" in demo_recipe and "-m trpl_ros.cli.demo" in demo_recipe
 

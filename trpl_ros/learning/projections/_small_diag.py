@@ -265,3 +265,25 @@ def trust_region_loss_small(kind: str, mean: torch.Tensor, cov: torch.Tensor, pr
     if torch.is_grad_enabled() and (mean.requires_grad or cov.requires_grad):
         return _TRLoss.apply(mean, cov, f)
     return f.value
+
+
+def warm_up() -> float:
+    """Load (or, on a machine's first use, compile: about 20 s) every kernel of the diagonal
+    path, so that no training step or test pays for it; returns the seconds it took.
+    ``make test`` and ``make demo`` call it first (``make warm``)."""
+    import time
+
+    t0 = time.perf_counter()
+    k = _kernels()
+    g = torch.Generator().manual_seed(0)
+    old_mean, old_cov = torch.zeros(4, 3, dtype=torch.float64), torch.ones(4, 3, dtype=torch.float64)
+    for kind in ("kl", "w2", "frob"):
+        mean = (old_mean + torch.randn(4, 3, generator=g, dtype=torch.float64)).requires_grad_()
+        cov = (old_cov * torch.exp(torch.randn(4, 3, generator=g, dtype=torch.float64))).requires_grad_()
+        proj_mean, proj_cov, _ = project_small(kind, mean, cov, old_mean, old_cov, 1e-3, 1e-3)
+        (proj_mean.sum() + proj_cov.sum()).backward()
+    # The guard's rejected states are rare: their kernel is compiled here, on no states.
+    m = np.ones((1, 3))
+    work = np.zeros(k.N_SAVE_KL * 3 + k.N_ROWS)
+    k.kl_finish(np.zeros(0, dtype=np.int64), np.zeros(0), m, m, m, m.copy(), m.copy(), work)
+    return time.perf_counter() - t0
