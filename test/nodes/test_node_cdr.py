@@ -163,3 +163,35 @@ def test_an_empty_point_list_message_is_refused_like_read_trajectory():
     msg.header.frame_id = "episode:1"
     with pytest.raises(convert.Rejected, match="at least 2 trajectory points"):
         cdr.read_trajectory_bytes(serialize_message(msg), TOPIC, NAMES)
+
+
+def test_a_knot_count_the_bytes_cannot_hold_is_refused_at_once():
+    """A patched count (up to 2^32 - 1) must not make the reader build a layout for it."""
+    import time
+
+    times, pos, vel = _segment_args(np.random.default_rng(6), 2)
+    data = bytearray(cdr.trajectory_bytes(times, pos, vel, 3, NAMES))
+    # The points' count is the uint32 right before the first point, which starts at the first
+    # positions count (7) after the joint names.
+    at = 4 + len(cdr._names_block(tuple(NAMES))) + data[4:].index(cdr._names_block(tuple(NAMES)))
+    at += -(at - 4) % 4
+    assert int.from_bytes(data[at:at + 4], "little") == 2
+    for count in (300_000, 2**32 - 1):
+        data[at:at + 4] = count.to_bytes(4, "little")
+        t0 = time.perf_counter()
+        with pytest.raises(convert.Rejected, match="not a JointTrajectory"):
+            cdr.read_trajectory_bytes(bytes(data), TOPIC, NAMES)
+        assert time.perf_counter() - t0 < 1.0
+
+
+def test_a_frame_id_with_a_nul_is_read_as_rclpy_reads_it():
+    msg = _message(np.random.default_rng(7), frame="episode:3")
+    data = bytearray(serialize_message(msg))
+    at = data.index(b"episode:3") + len("episode:3")
+    assert data[at] == 0
+    data[4 + 8:4 + 12] = (len("episode:3") + 3).to_bytes(4, "little")  # the string's length, NUL inside
+    data[at + 1:at + 3] = b"x\x00"
+    with pytest.raises(cdr._Unusual):
+        cdr._fast_segment(bytes(data), NAMES, TOPIC, ACTION)
+    seg = cdr.read_trajectory_bytes(bytes(data), TOPIC, NAMES)  # rclpy: "episode:3", as before
+    _same_segment(seg, convert.read_trajectory(msg, TOPIC, NAMES))

@@ -179,7 +179,10 @@ class _Reader:
         n = self.u32()
         if n == 0 or self.at + n > len(self.buf) or self.buf[self.at + n - 1] != 0:
             raise _Unusual("string")
-        text = bytes(self.buf[self.at:self.at + n - 1]).decode("utf-8")
+        raw = bytes(self.buf[self.at:self.at + n - 1])
+        if b"\x00" in raw:  # rclpy reads up to the first NUL: leave such strings to it
+            raise _Unusual("string with a NUL")
+        text = raw.decode("utf-8")
         self.at += n
         return text
 
@@ -199,7 +202,9 @@ def _fast_segment(data: bytes, expected_names, topic: str, action: str) -> conve
     episode = convert.parse_episode(frame_id, topic, action)
     dof = len(expected_names)
     knots = r.u32()
-    if knots < 2 or dof == 0:
+    # 24 + 16 dof bytes is the smallest point (four lengths, the values, the Duration): a count
+    # the bytes cannot hold is refused before its layout is built (rclpy refuses it too).
+    if knots < 2 or dof == 0 or knots > (len(r.buf) - r.at) // (24 + 16 * dof):
         raise _Unusual("knots")
     shift = r.at % 8
     lay = _points_layout(dof, knots, shift)
