@@ -359,11 +359,22 @@ class PlannerNode(Node):
         self._take_rewards(episode, rewards)
 
     def _take_reward(self, episode: int, reward) -> None:
-        self._take_rewards(episode, (reward,))
+        if not self.busy or episode != self.episode or self.ep["done"]:
+            return
+        self.ep["rewards"][reward.step] = reward
+        self.progress_at = time.monotonic()
+        if reward.ends_episode:
+            self._finish(reward.step)
+        elif self.ep["aborted_at"] is not None:
+            self._finish_aborted()
 
     def _take_rewards(self, episode: int, rewards) -> None:
-        """Rewards of the running episode, in step order (one per step, or a segment's batch)."""
+        """A segment's rewards in step order: what ``_take_reward`` of each does, in one pass."""
         if not self.busy or episode != self.episode or self.ep["done"]:
+            return
+        if self.ep["aborted_at"] is not None:  # rare: the abort ends the episode at its own step
+            for reward in rewards:
+                self._take_reward(episode, reward)
             return
         store = self.ep["rewards"]
         for reward in rewards:
@@ -373,8 +384,6 @@ class PlannerNode(Node):
                 self._finish(reward.step)
                 return  # the episode is over: later rewards are not its own
         self.progress_at = time.monotonic()
-        if self.ep["aborted_at"] is not None:
-            self._finish_aborted()
 
     def _finish_aborted(self) -> None:
         """End an aborted episode once the rewards of the steps before the abort are all in (the

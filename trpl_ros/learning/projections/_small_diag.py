@@ -91,7 +91,9 @@ def _bound(name: str, bound, batch_shape: torch.Size) -> tuple[np.ndarray, float
     with np.errstate(invalid="ignore"):
         if not (np.all(value > 0) and np.all(np.isfinite(value))):
             raise ValueError(f"{name}: expected finite bounds > 0")
-    return np.ascontiguousarray(value.reshape(-1)), 0.0
+    # A writable float64 copy: a read-only view (broadcast_to) would be another numba signature,
+    # compiled (~20 s) on first use instead of the one make warm compiles.
+    return np.array(value.reshape(-1), dtype=np.float64), 0.0
 
 
 _KERNELS = None
