@@ -124,6 +124,17 @@ class Spawned:
             time.sleep(0.05)
         return False
 
+    def wait_for_count(self, text: str, count: int, timeout_s: float) -> bool:
+        """True once ``text`` occurs at least ``count`` times in the log."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.log().count(text) >= count:
+                return True
+            if not self.alive():
+                return self.log().count(text) >= count
+            time.sleep(0.05)
+        return False
+
     def stop(self, timeout_s: float = 5.0) -> int | None:
         if self.alive():
             try:

@@ -154,10 +154,11 @@ def test_controller_killed_realtime_safe_hold_drifts_under_5e_3_rad_and_recovers
     names = joint_names()
     assert p.spin_until(lambda: len(commands) > 10, 20.0), sim.log()
     resumed = sim.log().count("watchdog: commands resumed")  # the first controller's start said it
+    tripped = sim.log().count("watchdog: last command")  # a loaded machine may have tripped it already
     ctrl.proc.kill()
     ctrl.proc.wait()
     t_kill = time.monotonic()
-    assert sim.wait_for_log("watchdog: last command", 5.0), sim.log()
+    assert sim.wait_for_count("watchdog: last command", tripped + 1, 5.0), sim.log()
     t_hold = time.monotonic()
     start = len(states)
     assert p.spin_until(lambda: len(states) - start > 1_000_000_000 // dt_ns + 10, 10.0)
@@ -167,7 +168,7 @@ def test_controller_killed_realtime_safe_hold_drifts_under_5e_3_rad_and_recovers
     assert drift <= 5e-3, f"a joint moved {drift} rad in 1 s of safe hold"
     t_restart = time.monotonic()
     ctrl2 = spawn("ctrl2", *ctrl_args)
-    assert p.spin_until(lambda: sim.log().count("watchdog: commands resumed") == resumed + 1, 30.0, 0.02), \
+    assert p.spin_until(lambda: sim.log().count("watchdog: commands resumed") > resumed, 30.0, 0.02), \
         ctrl2.log() + sim.log()
     t_back = time.monotonic()
     n = len(commands)
