@@ -454,3 +454,33 @@ def test_horizon_five_reproduces_mp_pytorch_013_up_to_its_trapezoid_error():
     np.testing.assert_allclose(1.0 / ours[5.0], theirs, rtol=5e-4, atol=0.0)
     # The [0, tau] window misses their last column by 38 %.
     assert theirs[3] * ours[1.0][3] == pytest.approx(1.38, abs=0.01)
+
+
+def test_reused_time_grid_gives_the_floats_of_a_fresh_primitive_and_keeps_gradients():
+    """The conditioned basis kept per (t_b, times) changes nothing: the same floats as a
+    primitive that never saw the grid, gradients through params and state as before, and times
+    that need a gradient are not served from the cache."""
+    kwargs = dict(num_dof=7, num_basis=4, tau=1.5, alpha=25.0, weights_scale=0.3, goal_scale=0.3,
+                  auto_scale_basis=True, dt=0.02)
+    gen = torch.Generator().manual_seed(3)
+    times = torch.arange(26, dtype=torch.float64) * 0.02 + 0.5
+    args = [torch.randn(3, 35, generator=gen, dtype=torch.float64), times, 0.5,
+            torch.randn(3, 7, generator=gen, dtype=torch.float64), torch.randn(3, 7, generator=gen, dtype=torch.float64)]
+    warm = ProDMP(**kwargs)
+    warm.trajectory(torch.zeros(1, 35, dtype=torch.float64), *args[1:3], torch.zeros(1, 7, dtype=torch.float64),
+                    torch.zeros(1, 7, dtype=torch.float64))  # fills the cache for this grid
+    assert len(warm._basis_cache) == 1
+    for out_cached, out_fresh in zip(warm.trajectory(*args), ProDMP(**kwargs).trajectory(*args)):
+        assert torch.equal(out_cached, out_fresh)
+    params, q_b, qd_b = (a.clone().requires_grad_(True) for a in (args[0], args[3], args[4]))
+    grads = []
+    for mp in (warm, ProDMP(**kwargs)):
+        pos, vel = mp.trajectory(params, times, 0.5, q_b, qd_b)
+        grads.append(torch.autograd.grad((pos.square().sum() + vel.sum()), (params, q_b, qd_b)))
+    for cached, fresh in zip(*grads):
+        assert torch.equal(cached, fresh)
+    t = times.clone().requires_grad_(True)
+    pos, _ = warm.trajectory(args[0], t, 0.5, args[3], args[4])
+    (dt,) = torch.autograd.grad(pos.sum(), t)
+    assert torch.isfinite(dt).all() and dt.abs().sum() > 0
+    assert len(warm._basis_cache) == 1

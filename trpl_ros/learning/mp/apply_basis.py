@@ -24,11 +24,18 @@ def apply_basis(
         each control step). Call .contiguous() before .view() if needed.
     """
     if pos_basis.dim() == 2:
-        batch, num_dof, width = coefficients.shape[:-2], coefficients.shape[-2], coefficients.shape[-1]
-        num_times = pos_basis.shape[0]
-        flat = coefficients.reshape(-1, width)  # [batch*D, K]
-        out = torch.cat([pos_basis, vel_basis], 0) @ flat.transpose(0, 1)  # [2T, batch*D]
-        out = out.view(2, num_times, *batch, num_dof).movedim(1, -2)  # [2, *batch, T, D]
-        return out[0], out[1]
+        return apply_stacked_basis(torch.cat([pos_basis, vel_basis], 0), coefficients)
     transposed = coefficients.transpose(-1, -2)
     return torch.matmul(pos_basis, transposed), torch.matmul(vel_basis, transposed)
+
+
+def apply_stacked_basis(stacked: torch.Tensor, coefficients: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``apply_basis`` of shared times [T] with the two bases already stacked: ``stacked`` [2T, K]
+    is ``cat([pos_basis, vel_basis])`` (a caller that reuses one time grid keeps it); the same
+    product, so the same floats."""
+    batch, num_dof, width = coefficients.shape[:-2], coefficients.shape[-2], coefficients.shape[-1]
+    num_times = stacked.shape[0] // 2
+    flat = coefficients.reshape(-1, width)  # [batch*D, K]
+    out = stacked @ flat.transpose(0, 1)  # [2T, batch*D]
+    out = out.view(2, num_times, *batch, num_dof).movedim(1, -2)  # [2, *batch, T, D]
+    return out[0], out[1]

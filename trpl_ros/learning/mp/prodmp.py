@@ -33,7 +33,7 @@ import math
 
 import torch
 
-from trpl_ros.learning.mp.apply_basis import apply_basis
+from trpl_ros.learning.mp.apply_basis import apply_basis, apply_stacked_basis
 from trpl_ros.learning.mp.basis import dmp_centres_and_bandwidths, exponential_phase, normalized_rbf
 from trpl_ros.learning.mp.checks import (
     as_tensor,
@@ -46,6 +46,8 @@ from trpl_ros.learning.mp.hermite import evaluate_hermite, hermite_coefficients
 # Grid points per control period dt; with cubic Hermite interpolation the basis error is
 # ~ (dt / 16)^4 / 384 * max|Phi''''|, far below the 1e-6 the tests ask of float64.
 GRID_POINTS_PER_DT = 16
+BASIS_CACHE_SIZE = 64
+"""Conditioned bases a ProDMP keeps (one per replanning grid in use; the cache is emptied when full)."""
 
 # 4-point Gauss-Legendre rule on [-1, 1]: exact for polynomials of degree 7, so each grid
 # interval of the cumulative integrals (B.8) is integrated to round-off.
@@ -299,6 +301,7 @@ class ProDMP:
         self._coefficients = hermite_coefficients(values, derivatives, self.spacing_s).to(
             dtype=dtype, device=self.device
         )
+        self._basis_cache: dict[tuple, torch.Tensor] = {}  # see _conditioned_basis
 
     @property
     def num_params(self) -> int:
@@ -391,6 +394,25 @@ class ProDMP:
         y(t) = [Phi(t) - h1(t) Phi_b - h2(t) Phi_b'] w_g + h1(t) y_b + h2(t) y_b',
         so the whole batch is one matrix product with coefficients [w_g, y_b, y_b'].
         """
+        coefficients = torch.cat([
+            weights_goal.expand(*batch, -1, -1), init_pos.unsqueeze(-1).expand(*batch, -1, -1),
+            init_vel.unsqueeze(-1).expand(*batch, -1, -1),
+        ], -1)  # [*batch, D, K+2]
+        return apply_stacked_basis(self._conditioned_basis(times, init_time_s), coefficients)
+
+    def _conditioned_basis(self, times: torch.Tensor, init_time_s: float) -> torch.Tensor:
+        """[pos_full; vel_full] [2T, K+2] of ``_shared_start`` for the times and t_b.
+
+        Rollouts and planner_node replan on the same few time grids (one per replanning step),
+        so the matrices are kept per (t_b, times) and reused: the same tensors, so the same
+        trajectories, without the basis evaluation each call. Times that need a gradient are
+        computed afresh."""
+        key = None
+        if not (times.requires_grad or torch.is_inference_mode_enabled()):
+            key = (init_time_s, times.dtype, str(times.device), times.detach().cpu().numpy().tobytes())
+            hit = self._basis_cache.get(key)
+            if hit is not None:
+                return hit
         num_query = times.shape[0]
         at_init = torch.full((1,), init_time_s, dtype=times.dtype, device=times.device)
         pos_basis, vel_basis = self.basis(torch.cat([times, at_init]))
@@ -399,11 +421,12 @@ class ProDMP:
         pos_basis, vel_basis = pos_basis[:num_query], vel_basis[:num_query]
         pos_full = torch.cat([pos_basis - h1 * at_pos - h2 * at_vel, h1, h2], -1)  # [T, K+2]
         vel_full = torch.cat([vel_basis - dh1 * at_pos - dh2 * at_vel, dh1, dh2], -1)
-        coefficients = torch.cat([
-            weights_goal.expand(*batch, -1, -1), init_pos.unsqueeze(-1).expand(*batch, -1, -1),
-            init_vel.unsqueeze(-1).expand(*batch, -1, -1),
-        ], -1)  # [*batch, D, K+2]
-        return apply_basis(pos_full, vel_full, coefficients)
+        stacked = torch.cat([pos_full, vel_full], 0)
+        if key is not None:
+            if len(self._basis_cache) >= BASIS_CACHE_SIZE:
+                self._basis_cache.clear()
+            self._basis_cache[key] = stacked
+        return stacked
 
     def _per_batch_start(
         self,
