@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 import ray
+import torch
 from ray.cluster_utils import Cluster
 
 from trpl_ros.learning.mp import ProDMP
@@ -30,6 +31,18 @@ def _policy(obs):
     w = np.zeros((obs.shape[0], 7, MP.num_basis + 1))
     w[:, :, -1] = obs[:, :7]
     return w.reshape(obs.shape[0], -1) + np.tanh(obs @ a)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    """The driver plans with torch; its GEMMs round differently with 1 and 2 intra-op threads (the
+    last bit of a return, measured on this 2-core machine), so every driver here, the fresh
+    process included, plans on one thread as the trainers do (``trainer.torch_threads: 1``),
+    whatever the tests before this module left set."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
@@ -155,7 +168,8 @@ def test_without_an_address_the_pool_starts_and_stops_a_ray_of_its_own(cluster, 
     # (a bare ray.init() would), runs its actors at the driver's own niceness (worker_niceness
     # 0 adds nothing; Ray's default adds 15), and leaves no Ray behind.
     out = tmp_path / "returns.npy"
-    code = ("import os, numpy as np, ray, sys; sys.path.insert(0, 'test/sim'); import test_rollout_ray as t; "
+    code = ("import os, numpy as np, ray, sys, torch; torch.set_num_threads(1); sys.path.insert(0, 'test/sim'); "
+            "import test_rollout_ray as t; "
             "from trpl_ros.sim.rollout import RolloutPool; "
             "pool = RolloutPool(t.CONFIG, num_workers=1, backend='ray'); nodes = len(ray.nodes()); "
             "nice = os.getpriority(os.PRIO_PROCESS, pool.ray_workers.describe()[0]['pid']); "
