@@ -24,6 +24,17 @@ def repo_root() -> Path:
     return REPO_ROOT
 
 
+@pytest.fixture(scope="session", autouse=True)
+def one_torch_thread():
+    """Every entry point plans and trains on one torch thread (``trainer.torch_threads: 1``,
+    planner_node's ``torch_threads``, the rollout workers), and torch's GEMMs round differently on
+    1 and 2 threads: the references the tests build in this process use one thread too, whatever
+    subset of the suite runs (in a full run the first in-process Trainer used to set it)."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 _DOMAINS = itertools.count()
 
 
