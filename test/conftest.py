@@ -135,16 +135,18 @@ class Spawned:
             time.sleep(0.05)
         return False
 
-    def wait_for_count(self, text: str, count: int, timeout_s: float) -> bool:
-        """True once ``text`` occurs at least ``count`` times in the log."""
+    def wait_for_hold(self, timeout_s: float) -> bool:
+        """True once sim_node's log says it is in the watchdog's safe hold: its last "watchdog:
+        last command" line comes after its last "watchdog: commands resumed" (a hold that a
+        loaded machine started before, and that is still on, counts; one that ended does not)."""
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.log().count(text) >= count:
+        while True:
+            log = self.log()
+            if log.rfind("watchdog: last command") > log.rfind("watchdog: commands resumed"):
                 return True
-            if not self.alive():
-                return self.log().count(text) >= count
+            if time.monotonic() >= deadline or not self.alive():
+                return False
             time.sleep(0.05)
-        return False
 
     def stop(self, timeout_s: float = 5.0) -> int | None:
         if self.alive():

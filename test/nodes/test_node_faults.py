@@ -153,13 +153,14 @@ def test_controller_killed_realtime_safe_hold_drifts_under_5e_3_rad_and_recovers
     commands = p.record("joint_commands")
     names = joint_names()
     assert p.spin_until(lambda: len(commands) > 10, 20.0), sim.log()
-    resumed = sim.log().count("watchdog: commands resumed")  # the first controller's start said it
-    tripped = sim.log().count("watchdog: last command")  # a loaded machine may have tripped it already
     ctrl.proc.kill()
     ctrl.proc.wait()
     t_kill = time.monotonic()
-    assert sim.wait_for_count("watchdog: last command", tripped + 1, 5.0), sim.log()
+    # In safe hold (a trip a loaded machine caused before the kill may have started it already);
+    # the controller is dead, so the resume count taken now can only grow through ctrl2.
+    assert sim.wait_for_hold(5.0), sim.log()
     t_hold = time.monotonic()
+    resumed = sim.log().count("watchdog: commands resumed")
     start = len(states)
     assert p.spin_until(lambda: len(states) - start > 1_000_000_000 // dt_ns + 10, 10.0)
     window = [convert.read_joint_state(m, "joint_states", names) for m in states[start:]]

@@ -149,13 +149,13 @@ def test_realtime_watchdog_holds_the_arm_and_recovers(spawn, python, probe):
     states = p.record("joint_states")
     commands = p.record("joint_commands")
     assert p.spin_until(lambda: len(commands) > 10, 20.0), sim.log()
-    # A loaded machine can starve the controller past 0.1 s before the kill (CI saw one such trip):
-    # count the lines from here, so the hold measured below is the one the kill caused.
-    resumed = sim.log().count("watchdog: commands resumed")
-    tripped = sim.log().count("watchdog: last command")
     ctrl.proc.kill()
     ctrl.proc.wait()
-    assert sim.wait_for_count("watchdog: last command", tripped + 1, 5.0), sim.log()
+    # A loaded machine can starve the controller past 0.1 s before the kill (CI saw one such trip,
+    # and its resume): the hold is the state the log is in, not a count of lines since the start.
+    assert sim.wait_for_hold(5.0), sim.log()
+    held = sim.log()  # the controller is dead: no resume can follow until ctrl2
+    tripped, resumed = held.count("watchdog: last command"), held.count("watchdog: commands resumed")
     start = len(states)
     assert p.spin_until(lambda: len(states) - start > STEPS_1S + 10, 10.0)
     window = [convert.read_joint_state(m, "joint_states", NAMES) for m in states[start:]]
@@ -163,7 +163,7 @@ def test_realtime_watchdog_holds_the_arm_and_recovers(spawn, python, probe):
     inside = [s.position for s in window if s.stamp_ns - t0 <= 1_000_000_000]
     moved = np.max(np.abs(np.array(inside) - inside[0]))
     assert moved < 5e-3, f"a joint moved {moved} rad in 1 s of safe hold"
-    assert sim.log().count("watchdog: last command") == tripped + 1  # said once per outage
+    assert sim.log().count("watchdog: last command") == tripped  # said once per outage
     ctrl2 = spawn("ctrl2", *node_cmd(python, "controller_node", task="reach_dense"))
     wait_ready(ctrl2)
     assert p.spin_until(lambda: sim.log().count("watchdog: commands resumed") > resumed, 20.0), sim.log()
