@@ -484,3 +484,23 @@ def test_reused_time_grid_gives_the_floats_of_a_fresh_primitive_and_keeps_gradie
     (dt,) = torch.autograd.grad(pos.sum(), t)
     assert torch.isfinite(dt).all() and dt.abs().sum() > 0
     assert len(warm._basis_cache) == 1
+
+
+def test_basis_cache_keeps_the_recent_grids_and_is_not_pickled():
+    import copy
+    import pickle
+
+    from trpl_ros.learning.mp import prodmp
+
+    mp = ProDMP(num_dof=2, num_basis=3, tau=1.0, dt=0.02)
+    zeros = torch.zeros(1, mp.num_params, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64)
+    grids = [torch.arange(5, dtype=torch.float64) * 0.02 + 0.01 * i for i in range(prodmp.BASIS_CACHE_SIZE + 6)]
+    for t in grids:
+        mp.trajectory(zeros[0], t, float(t[0]), zeros[1], zeros[1])
+    assert len(mp._basis_cache) == prodmp.BASIS_CACHE_SIZE  # the oldest six went out, one at a time
+    assert [k[0] for k in mp._basis_cache][0] == float(grids[6][0])
+    for clone in (copy.deepcopy(mp), pickle.loads(pickle.dumps(mp))):
+        assert len(clone._basis_cache) == 0
+        for a, b in zip(clone.trajectory(zeros[0] + 0.3, grids[-1], float(grids[-1][0]), zeros[1], zeros[1]),
+                        mp.trajectory(zeros[0] + 0.3, grids[-1], float(grids[-1][0]), zeros[1], zeros[1])):
+            assert torch.equal(a, b)

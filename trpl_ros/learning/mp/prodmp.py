@@ -30,6 +30,7 @@ Conventions chosen here (docs/mp.md has the full list):
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 
 import torch
 
@@ -47,7 +48,7 @@ from trpl_ros.learning.mp.hermite import evaluate_hermite, hermite_coefficients
 # ~ (dt / 16)^4 / 384 * max|Phi''''|, far below the 1e-6 the tests ask of float64.
 GRID_POINTS_PER_DT = 16
 BASIS_CACHE_SIZE = 64
-"""Conditioned bases a ProDMP keeps (one per replanning grid in use; the cache is emptied when full)."""
+"""Conditioned bases a ProDMP keeps (one per replanning grid in use; the least recently used goes first)."""
 
 # 4-point Gauss-Legendre rule on [-1, 1]: exact for polynomials of degree 7, so each grid
 # interval of the cumulative integrals (B.8) is integrated to round-off.
@@ -301,7 +302,15 @@ class ProDMP:
         self._coefficients = hermite_coefficients(values, derivatives, self.spacing_s).to(
             dtype=dtype, device=self.device
         )
-        self._basis_cache: dict[tuple, torch.Tensor] = {}  # see _conditioned_basis
+        self._basis_cache: OrderedDict[tuple, torch.Tensor] = OrderedDict()  # see _conditioned_basis
+
+    def __getstate__(self) -> dict:
+        """Pickled (deepcopy, multiprocessing) without the conditioned-basis cache."""
+        return {**self.__dict__, "_basis_cache": OrderedDict()}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.__dict__.setdefault("_basis_cache", OrderedDict())
 
     @property
     def num_params(self) -> int:
@@ -412,6 +421,7 @@ class ProDMP:
             key = (init_time_s, times.dtype, str(times.device), times.detach().cpu().numpy().tobytes())
             hit = self._basis_cache.get(key)
             if hit is not None:
+                self._basis_cache.move_to_end(key)
                 return hit
         num_query = times.shape[0]
         at_init = torch.full((1,), init_time_s, dtype=times.dtype, device=times.device)
@@ -424,7 +434,7 @@ class ProDMP:
         stacked = torch.cat([pos_full, vel_full], 0)
         if key is not None:
             if len(self._basis_cache) >= BASIS_CACHE_SIZE:
-                self._basis_cache.clear()
+                self._basis_cache.popitem(last=False)  # the least recently used grid
             self._basis_cache[key] = stacked
         return stacked
 
