@@ -27,6 +27,9 @@ Figures and methods:
   ``reacher_eval`` (dense return and final fingertip distance on 100 resets shared by all jobs)
   and ``summarize`` reports those; ratio MP3-BB / PPO of the IQMs (``reacher-eval FIGURE``
   scores jobs stored without it).
+- ``reacher5_dense`` / ``reacher5_sparse``: the same on the five-joint reacher of
+  ``trpl_ros.sim.reacher5`` (thesis appendix B.2.1; sparse = the thesis' reward at the last step,
+  with the step value in the step-based observation), scored the same way on its dense env.
 ``summarize box_pushing_dense --energy-png F`` (or ``reach_sparse``) also draws energy vs final
 position error of the MP3-BB runs on the dense and the temporally sparse reward (thesis fig.
 4.4c) from both figures' stored results.
@@ -68,6 +71,9 @@ _SWITCH = ["task.name=box_pushing_goal_switch"]
 # step, which gets the episode's summed dense reward), so every evaluation return is the dense one.
 _REACHER_ENV = {"dense": "Reacher-v5", "sparse": "trpl_ros/ReacherSparse-v5"}
 _REACHER_MP = {"dense": "dense", "sparse": "sparse_sum"}
+# The five-joint reacher (thesis B.2.1) has both rewards built in: MP3-BB keeps env.reward dense
+# (the env's own reward) and picks the env; PPO's sparse env also observes the step value.
+_REACHER5_ENV = {"dense": "trpl_ros/Reacher5-v0", "sparse": "trpl_ros/Reacher5Sparse-v0"}
 # 8 envs of 256 steps per 2048-sample iteration (the config's 1 env x 2048): the same PPO update,
 # collection about 5x cheaper (measured: 1.6 vs 4.7 CPU-s per iteration on this machine).
 _REACHER_STEP = ["env.num_envs=8"]
@@ -85,14 +91,21 @@ JOBS: dict[str, dict[str, tuple[str, str, list[str]]]] = {
                     "mp3bb": ("mp3", "mp3bb_box_pushing_dense.yaml", _SWITCH)},
     **{f"reacher_{r}": {"mp3bb": ("mp3", "mp3bb_reacher.yaml", [f"env.reward={_REACHER_MP[r]}"]),
                         "ppo": (_REACHER_ENV[r], "ppo_reacher_sparse.yaml", _REACHER_STEP)} for r in ("dense", "sparse")},
+    **{f"reacher5_{r}": {"mp3bb": ("mp3", "mp3bb_reacher5.yaml", [f"env.id={_REACHER5_ENV[r]}"]),
+                         "ppo": (_REACHER5_ENV[r], "ppo_reacher_sparse.yaml", _REACHER_STEP)} for r in ("dense", "sparse")},
 }
 # figure -> (subject, baselines) of the ratio
 RATIOS = {"reach_dense": ("mp3bb", []), "reach_sparse": ("mp3bb", ["ppo", "trpl"]), "box_pushing_dense": ("mp3bb", ["ppo"]),
           "box_pushing_sparse": ("mp3bb", ["ppo"]), "goal_switch": ("mp3", ["mp3bb"]),
-          "reacher_dense": ("mp3bb", ["ppo"]), "reacher_sparse": ("mp3bb", ["ppo"])}
-REACHER = ("reacher_dense", "reacher_sparse")  # scored by return and final distance (summarize_reacher)
+          "reacher_dense": ("mp3bb", ["ppo"]), "reacher_sparse": ("mp3bb", ["ppo"]),
+          "reacher5_dense": ("mp3bb", ["ppo"]), "reacher5_sparse": ("mp3bb", ["ppo"])}
+# Scored by return and final distance (summarize_reacher), each on the dense env of its family:
+# figure -> the env of reacher_eval's episodes.
+REACHER = {"reacher_dense": "Reacher-v5", "reacher_sparse": "Reacher-v5",
+           "reacher5_dense": "trpl_ros/Reacher5-v0", "reacher5_sparse": "trpl_ros/Reacher5-v0"}
 DEFAULT_STEPS = {"reach_dense": 3e5, "reach_sparse": 3e5, "box_pushing_dense": 2e7, "box_pushing_sparse": 2e7, "goal_switch": 2e7,
-                 "reacher_dense": 2e5, "reacher_sparse": 2e5}
+                 "reacher_dense": 2e5, "reacher_sparse": 2e5,
+                 "reacher5_dense": 5e5, "reacher5_sparse": 5e5}
 
 
 def iqm_ci(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
@@ -252,13 +265,28 @@ def _fingertip_distance(env) -> float:
     return float(np.linalg.norm(u.get_body_com("fingertip") - u.get_body_com("target")))
 
 
-def reacher_eval(result: dict, episodes: int = 100, seed: int = REACHER_EVAL_SEED) -> dict:
-    """The stored checkpoint of a reacher job scored on plain Reacher-v5 (the dense reward),
-    deterministically (mean action / mean weights), on ``episodes`` resets that are the same
-    for every job: episode i resets with ``mp_wrapper.episode_seed(seed, i)`` (same target,
-    same start pose for MP3-BB and PPO, whatever reward they were trained on).
+def _target(env) -> list[float]:
+    """The target x, y (m): the last two qpos entries (its two slide joints) in both reachers."""
+    return env.unwrapped.data.qpos[-2:].tolist()
 
-    Returns the dense return (sum of the env's per-step rewards) and the fingertip-to-target
+
+def _dense_reward(reward: float, info: dict) -> float:
+    """The dense reward of a reacher step whatever reward the env hands out: the five-joint
+    reacher's sparse env reports ``reward_ctrl`` (-tau_t) and ``distance`` (d) in every step's
+    info, and its dense reward is -tau_t - d; Reacher-v5 is scored on its own (dense) reward."""
+    return info["reward_ctrl"] - info["distance"] if "distance" in info else reward
+
+
+def reacher_eval(result: dict, episodes: int = 100, seed: int = REACHER_EVAL_SEED) -> dict:
+    """The stored checkpoint of a reacher job scored on its family's dense env (``REACHER``:
+    Reacher-v5, or the dense five-joint reacher), deterministically (mean action / mean weights),
+    on ``episodes`` resets that are the same for every job: episode i resets with
+    ``mp_wrapper.episode_seed(seed, i)`` (same target, same start pose for MP3-BB and PPO,
+    whatever reward they were trained on). A step-based policy runs in the env it was trained on
+    when that observes more than the dense one (the five-joint sparse env's step value; the same
+    physics and resets) and is scored with ``_dense_reward``.
+
+    Returns the dense return (sum of the per-step dense rewards) and the fingertip-to-target
     distance after the last of the 50 steps, per episode and averaged, and the targets.
     """
     import gymnasium as gym
@@ -272,11 +300,12 @@ def reacher_eval(result: dict, episodes: int = 100, seed: int = REACHER_EVAL_SEE
     from trpl_ros.sim.mp_wrapper import GymMPEpisodes, episode_seed
 
     path = Path(result["checkpoint"])
+    dense_env = REACHER[result["figure"]]
     kind = JOBS[result["figure"]][result.get("job_method", result["method"])][0]
     returns, distances, targets = [], [], []
     if kind == "mp3":
         tensors, meta = load_checkpoint(path)
-        cfg = experiment_config(apply_overrides(dict(meta["config"]), ["env.reward=dense"]))
+        cfg = experiment_config(apply_overrides(dict(meta["config"]), ["env.reward=dense", f"env.id={dense_env}"]))
         skill = skill_from_parts(tensors, meta, str(path))
         source = GymMPEpisodes.from_config(cfg)
         try:
@@ -286,14 +315,17 @@ def reacher_eval(result: dict, episodes: int = 100, seed: int = REACHER_EVAL_SEE
             returns = trace.dense_rewards.sum(axis=1).tolist()
             for env in source._envs[:episodes]:  # each still holds its episode's last state
                 distances.append(_fingertip_distance(env))
-                targets.append(env.unwrapped.data.qpos[2:4].tolist())
+                targets.append(_target(env))
         finally:
             source.close()
     else:
         trainer = Trainer.from_checkpoint(path, default_callbacks=False)
         policy = trainer.policy
         trainer.close()
-        env = gym.make("Reacher-v5")
+        env, trained_env = gym.make(dense_env), gym.make(kind)
+        if trained_env.observation_space.shape != env.observation_space.shape:
+            env, trained_env = trained_env, env
+        trained_env.close()
         try:
             for i in range(episodes):
                 obs, _ = env.reset(seed=episode_seed(seed, i))
@@ -301,27 +333,28 @@ def reacher_eval(result: dict, episodes: int = 100, seed: int = REACHER_EVAL_SEE
                 while not done:
                     with torch.no_grad():
                         action = policy.mode(torch.as_tensor(np.asarray(obs)[None], dtype=torch.float32))
-                    obs, reward, terminated, truncated, _ = env.step(clip_to_box(action, env.action_space)[0])
-                    total += float(reward)
+                    obs, reward, terminated, truncated, info = env.step(clip_to_box(action, env.action_space)[0])
+                    total += float(_dense_reward(reward, info))
                     done = terminated or truncated
                 returns.append(total)
                 distances.append(_fingertip_distance(env))
-                targets.append(env.unwrapped.data.qpos[2:4].tolist())
+                targets.append(_target(env))
         finally:
             env.close()
-    return {"env": "Reacher-v5", "reward": "dense", "episodes": episodes, "seed": seed,
+    return {"env": dense_env, "reward": "dense", "episodes": episodes, "seed": seed,
             "return_mean": float(np.mean(returns)), "final_distance_m_mean": float(np.mean(distances)),
             "returns": returns, "final_distance_m": distances, "targets": targets}
 
 
-def reacher_zero_action(episodes: int = 100, seed: int = REACHER_EVAL_SEED) -> dict:
-    """The reference of an arm that never moves: action 0 on ``reacher_eval``'s resets (dense
-    return, final fingertip distance). A policy that scores like this has not learned to reach."""
+def reacher_zero_action(episodes: int = 100, seed: int = REACHER_EVAL_SEED, env_id: str = "Reacher-v5") -> dict:
+    """The reference of an arm that never moves: action 0 on ``reacher_eval``'s resets of
+    ``env_id`` (dense return, final fingertip distance). A policy that scores like this has not
+    learned to reach."""
     import gymnasium as gym
 
     from trpl_ros.sim.mp_wrapper import episode_seed
 
-    env = gym.make("Reacher-v5")
+    env = gym.make(env_id)
     returns, distances = [], []
     try:
         zero = np.zeros(env.action_space.shape, env.action_space.dtype)
@@ -329,8 +362,8 @@ def reacher_zero_action(episodes: int = 100, seed: int = REACHER_EVAL_SEED) -> d
             env.reset(seed=episode_seed(seed, i))
             total, done = 0.0, False
             while not done:
-                _, reward, terminated, truncated, _ = env.step(zero)
-                total, done = total + float(reward), terminated or truncated
+                _, reward, terminated, truncated, info = env.step(zero)
+                total, done = total + float(_dense_reward(reward, info)), terminated or truncated
             returns.append(total)
             distances.append(_fingertip_distance(env))
     finally:
@@ -379,7 +412,7 @@ def summarize_reacher(figure: str, runs: dict[str, list[dict]]) -> dict:
             "ratios_vs": {m: {"dense_return": methods[subject]["dense_return_iqm"] / v["dense_return_iqm"],
                               "final_distance": methods[subject]["final_distance_m_iqm"] / v["final_distance_m_iqm"]}
                           for m, v in methods.items() if m != subject and subject in methods},
-            "eval_episodes": episodes, "zero_action": reacher_zero_action(max(episodes)), "methods": methods,
+            "eval_episodes": episodes, "zero_action": reacher_zero_action(max(episodes), env_id=REACHER[figure]), "methods": methods,
             "incomplete_skipped": {m: seeds for m, seeds in incomplete.items() if seeds}}
 
 

@@ -128,3 +128,41 @@ def test_summarize_leaves_out_a_job_that_is_still_running(sparse_jobs, tmp_path)
     (figure / "ppo_s1.json").write_text(json.dumps(r))
     line = bench.summarize_reacher("reacher_sparse", bench.load_results(tmp_path, "reacher_sparse"))
     assert line["methods"]["ppo"]["seeds"] == [0] and line["incomplete_skipped"] == {"ppo": [1]}
+
+
+def test_the_five_joint_figures_train_on_the_thesis_rewards_and_score_on_the_dense_one():
+    for reward, env_id in (("dense", "trpl_ros/Reacher5-v0"), ("sparse", "trpl_ros/Reacher5Sparse-v0")):
+        figure = f"reacher5_{reward}"
+        jobs = bench.JOBS[figure]
+        kind, config, extra = jobs["mp3bb"]
+        mp3 = load_mp3_config(bench.CFG / config, extra)
+        # the env's own reward is the thesis' one: the wrapper must not replace it
+        assert kind == "mp3" and mp3.env.id == env_id and mp3.env.reward == "dense"
+        kind, config, extra = jobs["ppo"]
+        assert load_config(bench.CFG / config, extra + [f"env.id={kind}"]).env.id == env_id
+        assert bench.REACHER[figure] == "trpl_ros/Reacher5-v0" and bench.RATIOS[figure] == ("mp3bb", ["ppo"])
+
+
+def test_the_dense_score_of_a_sparse_five_joint_step_is_the_dense_envs_reward():
+    import gymnasium as gym
+
+    dense, sparse = gym.make("trpl_ros/Reacher5-v0"), gym.make("trpl_ros/Reacher5Sparse-v0")
+    rng = np.random.default_rng(0)
+    try:
+        dense.reset(seed=3)
+        sparse.reset(seed=3)
+        for t in range(50):
+            a = rng.uniform(-1, 1, 5)
+            _, r_dense, _, _, info_dense = dense.step(a)
+            _, r_sparse, _, last, info_sparse = sparse.step(a)
+            # the same physics: -|a|^2 - d exactly, whatever the sparse env paid at this step
+            assert bench._dense_reward(r_sparse, info_sparse) == r_dense
+            assert bench._dense_reward(r_dense, info_dense) == r_dense
+            assert r_dense == pytest.approx(-np.sum(a ** 2) - info_dense["distance"], abs=1e-12)
+        assert last
+    finally:
+        dense.close()
+        sparse.close()
+    zero = bench.reacher_zero_action(6, env_id="trpl_ros/Reacher5-v0")
+    # a still arm pays its (constant) distance at each of the 50 steps
+    assert zero["return_mean"] == pytest.approx(-50 * zero["final_distance_m_mean"], rel=0.02)
