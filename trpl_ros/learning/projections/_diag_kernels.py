@@ -244,6 +244,48 @@ def _kl_complete(i, s, c, oc, a, out_cov, save, rows):
 
 
 @_jit
+def solve_dual_row(a, eps, dist, sum_a2, halley_steps, guard_tol):
+    """One state's dual ``s*`` (``KL(s) = 0.5 sum psi(1 + s a_j) = eps``) by
+    ``kl_dual_solver``'s first guess, ``halley_steps`` Halley steps in ``v = log s`` and the
+    guard ``|log KL(s) - log eps| <= guard_tol``; ``dist`` is ``KL(1)``, ``sum_a2`` is
+    ``sum a^2``. Returns ``(s, accepted)``; a rejected state goes to the bracketing solver."""
+    d = a.shape[0]
+    log_eps = math.log(eps)
+    sum_a2 = np.maximum(sum_a2, TINY)
+    lo = np.minimum(0.5 * (log_eps - math.log(sum_a2)), LOG_HALF)
+    c2 = 0.25 * sum_a2
+    eps_beta = eps * (c2 / np.maximum(dist, TINY) - 1.0)
+    s0 = (eps_beta + math.sqrt(eps_beta * eps_beta + 4.0 * c2 * eps)) / (2.0 * c2)
+    v = np.maximum(np.minimum(np.log(s0), 0.0), lo)
+    for _ in range(halley_steps):
+        sv = math.exp(v)
+        sum_terms = 0.0
+        sum_u2 = 0.0
+        sum_u2t = 0.0
+        for j in range(d):
+            x = a[j] * sv
+            inv_t = 1.0 / (1.0 + x)
+            u = x * inv_t
+            sum_terms += math.log1p(x) - u
+            u2 = u * u
+            sum_u2 += u2
+            sum_u2t += u2 * inv_t
+        kl = np.maximum(0.5 * sum_terms, TINY)
+        g1 = 0.5 * sum_u2 / kl
+        newton = (math.log(kl) - log_eps) / g1
+        # Halley: divide the Newton step by 1 - F F'' / (2 F'^2), never by less than 1/2.
+        shrink = np.maximum(1.0 - 0.5 * newton * (sum_u2t / kl - g1 * g1) / g1, 0.5)
+        v = np.minimum(np.maximum(v - newton / shrink, lo), 0.0)
+    s = math.exp(v)
+    sum_terms = 0.0
+    for j in range(d):
+        x = a[j] * s
+        sum_terms += math.log1p(x) - x * (1.0 / (1.0 + x))
+    kl = 0.5 * sum_terms
+    return s, abs(np.log(np.maximum(kl, TINY)) - log_eps) <= guard_tol  # NaN: rejected
+
+
+@_jit
 def forward_kl(m, c, om, oc, mu_a, mu_s, cov_a, cov_s, halley_steps, guard_tol):
     """KL: the covariance part ``0.5 sum (rho - 1 - log rho)``, ``rho = Sigma / Sigma_o``, and
     where it exceeds the bound the dual ``s*`` (``Sigma~ = Sigma_o / (1 + s* a)``,
@@ -284,39 +326,8 @@ def forward_kl(m, c, om, oc, mu_a, mu_s, cov_a, cov_s, halley_steps, guard_tol):
             rows[R_KC, i] = 1.0
             rows[R_SW2, i] = 1.0
         else:
-            log_eps = math.log(eps)
-            sum_a2 = np.maximum(sum_a2, TINY)
-            lo = np.minimum(0.5 * (log_eps - math.log(sum_a2)), LOG_HALF)
-            c2 = 0.25 * sum_a2
-            eps_beta = eps * (c2 / np.maximum(dist, TINY) - 1.0)
-            s0 = (eps_beta + math.sqrt(eps_beta * eps_beta + 4.0 * c2 * eps)) / (2.0 * c2)
-            v = np.maximum(np.minimum(np.log(s0), 0.0), lo)
-            for _ in range(halley_steps):
-                sv = math.exp(v)
-                sum_terms = 0.0
-                sum_u2 = 0.0
-                sum_u2t = 0.0
-                for j in range(d):
-                    x = a[j] * sv
-                    inv_t = 1.0 / (1.0 + x)
-                    u = x * inv_t
-                    sum_terms += math.log1p(x) - u
-                    u2 = u * u
-                    sum_u2 += u2
-                    sum_u2t += u2 * inv_t
-                kl = np.maximum(0.5 * sum_terms, TINY)
-                g1 = 0.5 * sum_u2 / kl
-                newton = (math.log(kl) - log_eps) / g1
-                # Halley: divide the Newton step by 1 - F F'' / (2 F'^2), never by less than 1/2.
-                shrink = np.maximum(1.0 - 0.5 * newton * (sum_u2t / kl - g1 * g1) / g1, 0.5)
-                v = np.minimum(np.maximum(v - newton / shrink, lo), 0.0)
-            s = math.exp(v)
-            sum_terms = 0.0
-            for j in range(d):
-                x = a[j] * s
-                sum_terms += math.log1p(x) - x * (1.0 / (1.0 + x))
-            kl = 0.5 * sum_terms
-            if not (abs(np.log(np.maximum(kl, TINY)) - log_eps) <= guard_tol):  # NaN: rejected
+            s, accepted = solve_dual_row(a, eps, dist, sum_a2, halley_steps, guard_tol)
+            if not accepted:
                 rows[R_REJ, i] = 1.0
                 rows[R_KEEP, i] = 1.0
                 for j in range(d):
