@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from trpl_ros.learning.projections import _checks, _small_diag
+from trpl_ros.learning.projections import _checks, _small_diag, _small_full
 from trpl_ros.learning.projections.distances import mean_part, old_cholesky
 from trpl_ros.learning.projections.frobenius_projection import project_frobenius_cov
 from trpl_ros.learning.projections.kl_projection import project_kl_cov
@@ -83,6 +83,10 @@ def project_with_stats(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mea
     if _small_diag.applies(mean, cov, old_mean, old_cov, diag):
         proj_mean, proj_cov, counts = _small_diag.project_small(kind, mean, cov, old_mean, old_cov,
                                                                 mean_bound, cov_bound)
+        return proj_mean, proj_cov, ProjectionStats(**counts)
+    if _small_full.applies(kind, mean, cov, old_mean, old_cov, diag):
+        proj_mean, proj_cov, counts = _small_full.project_small_full(kind, mean, cov, old_mean, old_cov,
+                                                                     mean_bound, cov_bound)
         return proj_mean, proj_cov, ProjectionStats(**counts)
     eps_mu = _checks.check_bound("mean_bound", mean_bound, batch_shape, mean).reshape(-1)
     eps_cov = _checks.check_bound("cov_bound", cov_bound, batch_shape, mean).reshape(-1)
