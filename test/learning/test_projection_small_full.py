@@ -207,3 +207,32 @@ def test_eigenvalue_kernel_matches_lapack(dim):
         assert _full_kernels._eigvalsh(mat, work, scratch, out)
         ref = np.linalg.eigvalsh(mat)
         assert np.abs(out - ref).max() <= 1e-13 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("dim", [2, 5, 17, 38])
+def test_eigenvalue_kernel_on_ill_conditioned_and_graded_spectra(dim):
+    """Prescribed spectra with condition numbers 1 to 1e12, near-identity matrices (the whitened
+    covariances the layer sees), graded ones; only the lower triangle is read."""
+    rng = np.random.default_rng(100 + dim)
+    work, scratch, out = np.empty((dim, dim)), np.empty(3 * dim), np.empty(dim)
+    for cond in (1.0 + 1e-3, 10.0, 1e4, 1e8, 1e12):
+        for _ in range(5):
+            q, _ = np.linalg.qr(rng.standard_normal((dim, dim)))
+            spectrum = np.exp(rng.uniform(0.0, math.log(cond), dim))
+            spectrum[:2] = (1.0, cond)
+            mat = (q * spectrum) @ q.T
+            mat = 0.5 * (mat + mat.T)
+            ref = np.linalg.eigvalsh(mat)
+            garbage = mat + np.triu(rng.standard_normal((dim, dim)), 1)  # upper triangle unread
+            assert _full_kernels._eigvalsh(garbage, work, scratch, out)
+            assert np.all(np.diff(out) >= 0)
+            assert np.abs(out - ref).max() <= 1e-13 * ref.max()
+            if cond <= 10.0:  # well conditioned: every eigenvalue to 1e-12 relative
+                assert np.abs(out / ref - 1.0).max() <= 1e-12
+    near_identity = np.eye(dim) + 1e-6 * (lambda a: a + a.T)(rng.standard_normal((dim, dim)))
+    scale = np.logspace(0, 6, dim)
+    graded = scale[:, None] * (np.eye(dim) + 0.1 * (lambda a: a @ a.T)(rng.standard_normal((dim, dim))) / dim) * scale
+    for mat in (near_identity, graded):
+        ref = np.linalg.eigvalsh(mat)
+        assert _full_kernels._eigvalsh(mat, work, scratch, out)
+        assert np.abs(out - ref).max() <= 1e-13 * np.abs(ref).max()

@@ -11,7 +11,7 @@ Per state ``i`` (``S = (Sigma + Sigma^T) / 2`` as the torch path symmetrises, ``
 * mean: ``z = L_o^-1 (mu - mu_o)``, ``d_mean = coef |z|^2``, shrink by ``k = sqrt(eps / d_mean)``;
 * KL: ``M = L_o^-1 L`` (lower triangular) gives ``KL_cov`` without cancellation; where it
   exceeds the bound, the eigenvalues ``rho`` of ``C = M^T M`` (Householder tridiagonalisation,
-  then implicit QL), the dual ``s*`` by :func:`_diag_kernels.solve_dual_row` (the diagonal
+  then root-free implicit QL), the dual ``s*`` by :func:`_diag_kernels.solve_dual_row` (the diagonal
   path's first guess, Halley steps and guard), ``B = s I + (1 - s) C``, ``L_B L_B^T = B``,
   ``K = L L_B^-T`` and ``Sigma~ = K K^T``. The backward's ``dL/dSigma = s T (G - c D) T^T``
   with ``T = Lambda Sigma~``, ``D = Lambda - Lambda_o``, ``P = Sigma~ D Sigma~`` and
@@ -179,120 +179,136 @@ def _mm_sym(a, b, out):
 
 
 @_jit
-def _eig2(a, b, c):
-    """Eigenvalues ``(larger, smaller)`` of ``[[a, b], [b, c]]``; the smaller from the
-    determinant, so it keeps its relative accuracy when the two differ widely."""
-    sm = a + c
-    rt = math.hypot(a - c, 2.0 * b)
-    big, small = (a, c) if abs(a) > abs(c) else (c, a)
-    if sm == 0.0:
-        return 0.5 * rt, -0.5 * rt
-    rt1 = 0.5 * (sm + rt) if sm > 0.0 else 0.5 * (sm - rt)
-    return rt1, (big / rt1) * small - (b / rt1) * b
+def _tridiagonalise(a, diag, off, v, w):
+    """Householder reduction of symmetric ``a`` to a tridiagonal ``(diag, off)`` (``off[j]``
+    couples ``j`` and ``j + 1``); reads and overwrites the lower triangle of ``a`` only, so each
+    reflection costs a symmetric product and a rank-2 update of half the trailing block.
+    ``v``, ``w``: scratch of ``d``."""
+    d = a.shape[0]
+    for j in range(d - 2):
+        x0 = a[j + 1, j]
+        tail = 0.0
+        for r in range(j + 2, d):
+            tail += a[r, j] * a[r, j]
+        diag[j] = a[j, j]
+        if tail == 0.0:  # column already reduced
+            off[j] = x0
+            continue
+        norm = math.sqrt(x0 * x0 + tail)
+        alpha = -norm if x0 >= 0.0 else norm  # no cancellation in v0 = x0 - alpha
+        off[j] = alpha
+        v0 = x0 - alpha
+        beta = 2.0 / (tail + v0 * v0)  # H = I - beta v v^T maps column j to alpha e_(j+1)
+        v[j + 1] = v0
+        for r in range(j + 2, d):
+            v[r] = a[r, j]
+        # w = beta A22 v from the lower triangle: entry (r, k), k < r, adds A[r, k] v[k] to
+        # w[r] and A[r, k] v[r] to w[k]
+        for r in range(j + 1, d):
+            w[r] = 0.0
+        for r in range(j + 1, d):
+            vr = v[r]
+            acc = a[r, r] * vr
+            for k in range(j + 1, r):
+                ark = a[r, k]
+                acc += ark * v[k]
+                w[k] += ark * vr
+            w[r] += acc
+        vw = 0.0
+        for r in range(j + 1, d):
+            w[r] *= beta
+            vw += v[r] * w[r]
+        half = 0.5 * beta * vw
+        for r in range(j + 1, d):  # w -= (beta / 2) (v^T w) v, then A22 -= v w^T + w v^T
+            w[r] -= half * v[r]
+        for r in range(j + 1, d):
+            vr, wr = v[r], w[r]
+            for k in range(j + 1, r + 1):
+                a[r, k] -= vr * w[k] + wr * v[k]
+    if d >= 2:
+        diag[d - 2] = a[d - 2, d - 2]
+        off[d - 2] = a[d - 1, d - 2]
+    diag[d - 1] = a[d - 1, d - 1]
 
 
 @_jit
-def _eigvalsh(a, work, e, out):
-    """Eigenvalues (ascending) of symmetric ``a`` (untouched): Householder reduction to a
-    tridiagonal ``(out, e)``, then root-free implicit QL with Wilkinson shifts (LAPACK's
-    ``dsterf`` scheme); both backward stable, so errors are ``~1e-16 ||a||`` as with LAPACK.
-    ``e`` is scratch of ``3 d``. Returns False if QL did not converge (the caller falls back)."""
-    d = a.shape[0]
-    for r in range(d):
-        for k in range(d):
-            work[r, k] = a[r, k]
-    v = e[d:2 * d]
-    p = e[2 * d:3 * d]
-    for j in range(d - 2):  # annihilate column j below the subdiagonal: A <- H A H
-        norm2 = 0.0
-        for r in range(j + 1, d):
-            norm2 += work[r, j] * work[r, j]
-        x0 = work[j + 1, j]
-        alpha = -math.sqrt(norm2) if x0 >= 0.0 else math.sqrt(norm2)
-        out[j] = work[j, j]
-        e[j] = alpha
-        vnorm2 = norm2 - x0 * x0 + (x0 - alpha) * (x0 - alpha)
-        if vnorm2 == 0.0:
-            e[j] = x0
-            continue
-        scale = 1.0 / math.sqrt(vnorm2)
-        v[j + 1] = (x0 - alpha) * scale
-        for r in range(j + 2, d):
-            v[r] = work[r, j] * scale
-        # p = A22 v (A22 symmetric: accumulate rows), w = p - (v^T p) v, A22 -= 2 (v w^T + w v^T)
-        for k in range(j + 1, d):
-            p[k] = 0.0
-        for r in range(j + 1, d):
-            vr = v[r]
-            for k in range(j + 1, d):
-                p[k] += vr * work[r, k]
-        vp = 0.0
-        for k in range(j + 1, d):
-            vp += v[k] * p[k]
-        for k in range(j + 1, d):
-            p[k] = 2.0 * (p[k] - vp * v[k])
-        for r in range(j + 1, d):
-            vr, pr = v[r], p[r]
-            for k in range(j + 1, d):
-                work[r, k] -= vr * p[k] + pr * v[k]
-    if d >= 2:
-        out[d - 2] = work[d - 2, d - 2]
-        e[d - 2] = work[d - 1, d - 2]
-    out[d - 1] = work[d - 1, d - 1]
-    e[d - 1] = 0.0
-    # Root-free implicit QL (Pal-Walker-Kahan) on (out, e^2): no square root per rotation.
-    # e2[k] = e[k]^2 couples k and k + 1.
-    e2 = e
-    for k in range(d - 1):
-        e2[k] = e[k] * e[k]
+def _tridiagonal_eigvals(diag, e2, max_sweeps):
+    """Eigenvalues (into ``diag``, unsorted) of the symmetric tridiagonal matrix with diagonal
+    ``diag`` and squared off-diagonal ``e2`` (overwritten): root-free implicit QL with the
+    Wilkinson shift of the leading 2 x 2 block, each block split off where
+    ``e^2 <= eps^2 |d_k d_(k+1)|`` (the deflation test of LAPACK's ``dsterf``). Both divisions
+    of a rotation depend on the previous one only, so they overlap (``r / p`` for
+    ``p / c``). Returns False after ``max_sweeps`` sweeps without convergence."""
+    d = diag.shape[0]
     eps2 = _EPS * _EPS
     lo = 0
     sweeps = 0
     while lo < d:
         hi = lo
         while hi < d - 1:
-            if e2[hi] <= eps2 * abs(out[hi] * out[hi + 1]):
+            if e2[hi] <= eps2 * abs(diag[hi] * diag[hi + 1]):
+                e2[hi] = 0.0
                 break
             hi += 1
-        if hi < d - 1:
-            e2[hi] = 0.0
-        if hi == lo:  # out[lo] has converged
+        if hi == lo:  # diag[lo] has converged
             lo += 1
             continue
-        if hi == lo + 1:  # a 2 x 2 block: its eigenvalues directly
-            out[lo], out[lo + 1] = _eig2(out[lo], math.sqrt(e2[lo]), out[lo + 1])
-            e2[lo] = 0.0
-            lo += 2
-            continue
         sweeps += 1
-        if sweeps > 30 * d:
+        if sweeps > max_sweeps:
             return False
-        # Wilkinson shift from the leading 2 x 2 block, then one QL sweep from the bottom up
         rte = math.sqrt(e2[lo])
-        sigma = (out[lo + 1] - out[lo]) / (2.0 * rte)
+        sigma = (diag[lo + 1] - diag[lo]) / (2.0 * rte)
         r = math.hypot(sigma, 1.0)
-        sigma = out[lo] - rte / (sigma + (r if sigma >= 0.0 else -r))
+        sigma = diag[lo] - rte / (sigma + (r if sigma >= 0.0 else -r))
         cs = 1.0
         sn = 0.0
-        gamma = out[hi] - sigma
+        gamma = diag[hi] - sigma
         p2 = gamma * gamma
-        for k in range(hi - 1, lo - 1, -1):
+        for k in range(hi - 1, lo - 1, -1):  # chase the bulge from the bottom up
             bb = e2[k]
             r = p2 + bb
+            inv_r = 1.0 / r
+            inv_p = 1.0 / p2
             if k != hi - 1:
                 e2[k + 1] = sn * r
             old_cs = cs
-            cs = p2 / r
-            sn = bb / r
+            cs = p2 * inv_r
+            sn = bb * inv_r
             old_gamma = gamma
-            alpha = out[k]
+            alpha = diag[k]
             gamma = cs * (alpha - sigma) - sn * old_gamma
-            out[k + 1] = old_gamma + (alpha - gamma)
-            p2 = gamma * gamma / cs if cs != 0.0 else old_cs * bb
+            diag[k + 1] = old_gamma + (alpha - gamma)
+            p2 = gamma * gamma * (r * inv_p) if p2 != 0.0 else old_cs * bb
         e2[lo] = sn * p2
-        out[lo] = sigma + gamma
-    out.sort()
+        diag[lo] = sigma + gamma
     return True
+
+
+@_jit
+def _eigvalsh(a, work, scratch, out):
+    """Eigenvalues (ascending, into ``out``) of symmetric ``a`` (its lower triangle; ``a`` is
+    untouched): :func:`_tridiagonalise`, then :func:`_tridiagonal_eigvals`. Both are backward
+    stable, so the errors are ``~1e-16 ||a||`` as with LAPACK's ``eigvalsh``. ``work``:
+    ``d x d`` scratch, ``scratch``: ``3 d``. Returns False if QL did not converge (the caller
+    then leaves the state to the torch path)."""
+    d = a.shape[0]
+    for r in range(d):
+        for k in range(r + 1):
+            work[r, k] = a[r, k]
+    off = scratch[:d]
+    _tridiagonalise(work, out, off, scratch[d:2 * d], scratch[2 * d:3 * d])
+    for k in range(d - 1):
+        off[k] = off[k] * off[k]
+    off[d - 1] = 0.0
+    ok = _tridiagonal_eigvals(out, off, 30 * d)
+    for r in range(1, d):  # insertion sort
+        x = out[r]
+        k = r - 1
+        while k >= 0 and out[k] > x:
+            out[k + 1] = out[k]
+            k -= 1
+        out[k + 1] = x
+    return ok
 
 
 # --- forward ----------------------------------------------------------------------------------
