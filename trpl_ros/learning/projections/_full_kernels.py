@@ -96,18 +96,20 @@ def _chol(a, out):
 
 @_jit
 def _inv_lower(lo, out):
-    """``L^-1`` (lower) of a lower triangular ``L``, column by column of forward substitution."""
+    """``L^-1`` (lower) of a lower triangular ``L``, row by row of forward substitution
+    (``X[r] = (e_r - sum_(k < r) L[r, k] X[k]) / L[r, r]``: contiguous row updates)."""
     d = lo.shape[0]
     for r in range(d):
         for k in range(d):
             out[r, k] = 0.0
-    for j in range(d):
-        out[j, j] = 1.0 / lo[j, j]
-        for r in range(j + 1, d):
-            t = 0.0
-            for k in range(j, r):
-                t -= lo[r, k] * out[k, j]
-            out[r, j] = t / lo[r, r]
+        for k in range(r):
+            lrk = lo[r, k]
+            for c in range(k + 1):
+                out[r, c] -= lrk * out[k, c]
+        lrr = lo[r, r]
+        for c in range(r):
+            out[r, c] /= lrr
+        out[r, r] = 1.0 / lrr
 
 
 @_jit
@@ -125,16 +127,19 @@ def _mul_lower(a, b, out):
 
 @_jit
 def _gram_lower(a, out):
-    """``A^T A`` (symmetric) of a lower triangular ``A``."""
+    """``A^T A`` (symmetric) of a lower triangular ``A``: the lower triangle, mirrored."""
     d = a.shape[0]
     for r in range(d):
-        for k in range(d):
+        for k in range(r + 1):
             out[r, k] = 0.0
     for j in range(d):
         for r in range(j + 1):
             ajr = a[j, r]
-            for k in range(j + 1):
+            for k in range(r + 1):
                 out[r, k] += ajr * a[j, k]
+    for r in range(d):
+        for k in range(r):
+            out[k, r] = out[r, k]
 
 
 @_jit
@@ -161,21 +166,6 @@ def _mm_nt_sym(a, b, out):
                 t += a[r, j] * b[k, j]
             out[r, k] = t
             out[k, r] = t
-
-
-@_jit
-def _mm_sym(a, b, out):
-    """``A B`` where it is symmetric: the lower triangle, mirrored."""
-    d = a.shape[0]
-    for r in range(d):
-        for k in range(r + 1):
-            out[r, k] = 0.0
-        for j in range(d):
-            arj = a[r, j]
-            for k in range(r + 1):
-                out[r, k] += arj * b[j, k]
-        for k in range(r):
-            out[k, r] = out[r, k]
 
 
 @_jit
@@ -379,9 +369,9 @@ def kl_grad_data(i, s, proj, li, loi, csave, rows, tmp):
         for k in range(d):
             dmat[r, k] = lam[r, k] - dmat[r, k]
     _mm(lam, proj, csave[C_T, i])
-    _mm(dmat, proj, tmp)
+    _mm(proj, dmat, tmp)  # Sigma~ D = (D Sigma~)^T
     pmat = csave[C_P, i]
-    _mm_sym(proj, tmp, pmat)
+    _mm_nt_sym(proj, tmp, pmat)  # P = Sigma~ (Sigma~ D)^T
     pd = 0.0
     for r in range(d):
         for k in range(d):
