@@ -4,7 +4,7 @@ over the compiled per-state loops of :mod:`_full_kernels` (issue 17).
 The torch path's cost at small batches is fixed, not per state: some eighty torch ops, a LAPACK
 call per matrix for each Cholesky and ``eigvalsh``, host synchronisations and an autograd
 graph of some thirty nodes (KL at 32 x 17, forward + backward, one thread, on the loaded
-2-core machine: 3.0 ms median, 1.4 ms here).
+2-core machine: 3.0 ms median, about 1.1 ms here; docs/projections.md, session 11).
 Here the same maths (float64, the same masks, fallbacks and counters) runs in one forward and
 one backward kernel call on NumPy views of the inputs, with mean and covariance from one
 Function and the backward written out (``_full_kernels`` gives the formulas). States inside a
