@@ -4,6 +4,7 @@ One ``ray.cluster_utils.Cluster`` for the module: a head with {"node_a": 1} and 
 {"node_b": 1}, one CPU each, so the pool's two one-CPU actors land one on each node.
 """
 
+import os
 import socket
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from ray.cluster_utils import Cluster
 
 from trpl_ros.learning.mp import ProDMP
 from trpl_ros.sim import tasks
+from trpl_ros.sim import ray_workers
 from trpl_ros.sim.rollout import RolloutConfig, RolloutPool
 
 CONFIG = RolloutConfig(task="box_pushing_dense", task_overrides={"horizon": 40}, replan_every=10)
@@ -101,6 +103,7 @@ def test_an_actor_killed_mid_batch_is_replaced_and_the_batch_is_unchanged(cluste
             calls.append(obs.shape[0])
             if len(calls) == 3:  # after two executed segments: the worker side of episodes 0, 1 is lost
                 ray.kill(pool.ray_workers.actors[0], no_restart=True)
+                _wait_gone(pool.ray_workers.descriptions[0]["pid"])  # no answer on its channel
             return _policy(obs)
 
         batch = pool.run(policy, MP, EPISODES, seed=SEED)
@@ -111,6 +114,42 @@ def test_an_actor_killed_mid_batch_is_replaced_and_the_batch_is_unchanged(cluste
         # The replacement keeps serving: a second batch on the same pool is still exact.
         _assert_same_bytes(pool.run(_policy, MP, EPISODES, seed=SEED), reference)
         assert pool.ray_workers.replaced == 1
+
+
+def _wait_gone(pid: int, timeout_s: float = 30.0) -> None:
+    """Until the process ``pid`` (an actor on this machine) has exited: ray.kill returns before."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.01)
+    raise AssertionError(f"actor process {pid} still alive {timeout_s} s after ray.kill")
+
+
+def test_actors_that_cannot_reach_the_drivers_socket_use_ray_calls(cluster, reference, monkeypatch, caplog):
+    # The actors are told a port nobody listens on (a firewall between the nodes, say): each
+    # falls back to Ray actor calls with a warning, and the batch is the same bytes.
+    real_server = socket.create_server
+
+    class Deaf:
+        def __init__(self, *args, **kwargs):
+            self._socket, self._port = real_server(*args, **kwargs), _free_port()
+
+        def getsockname(self):
+            return (self._socket.getsockname()[0], self._port)
+
+        def __getattr__(self, name):
+            return getattr(self._socket, name)
+
+    monkeypatch.setattr(ray_workers.socket, "create_server", Deaf)
+    with RolloutPool(CONFIG, num_workers=2, backend="ray") as pool:
+        assert pool.ray_workers.channels == [None, None]
+        batch = pool.run(_policy, MP, EPISODES, seed=SEED)
+    _assert_same_bytes(batch, reference)
+    warnings = [r.getMessage() for r in caplog.records if "using Ray calls" in r.getMessage()]
+    assert len(warnings) == 2 and "ConnectionRefusedError" in warnings[0], warnings
 
 
 def test_a_worker_that_cannot_make_the_task_reports_the_actors_error(cluster, monkeypatch):

@@ -12,6 +12,18 @@ request finds its actor dead, a replacement actor is started (anywhere in the cl
 batch's requests are replayed on it in order, and the answer of the failed request is the
 replacement's. The batch then holds the same bytes as without the fault.
 
+Channels: Ray starts, places and replaces the actors, but the requests of a batch do not go
+through Ray's task calls. Each actor connects back to the driver over one TCP socket
+(``multiprocessing.connection``, authenticated with a random key the pool hands the actor
+through Ray; ``TCP_NODELAY``) and answers requests on it, as a forkserver worker does on its
+pipe. A Ray call is several thread hops in the driver and in the actor (core worker, gRPC,
+task execution), each of which waits for a core on a loaded machine: about 15 ms per round
+trip against 2 to 3 ms for the socket here (2 cores, load 5). An actor that cannot reach the
+driver's socket (a firewall between the nodes) is used through Ray calls instead, with a
+warning; the batch is the same either way. The pool notices a dead actor by its socket
+closing or, for a lost node, by the actor's long-running ``serve`` task failing (checked every
+``LIVENESS_POLL_S`` while it waits).
+
 Placement: actors ask for one CPU each and are spread over the nodes (``SPREAD``); the driver's
 working directory is on the actors' ``sys.path`` (Ray's default), so on a single machine they
 import the same ``trpl_ros`` as the parent, and on a cluster every node needs it installed.
@@ -19,14 +31,19 @@ import the same ``trpl_ros`` as the parent, and on a cluster every node needs it
 
 from __future__ import annotations
 
+import logging
 import os
+import secrets
 import socket
 import time
+from multiprocessing.connection import Connection, answer_challenge, deliver_challenge
 
 import ray
 from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
 
-from trpl_ros.sim.rollout_worker import EpisodeWorker
+from trpl_ros.sim.rollout_worker import EpisodeWorker, answer_requests
+
+LOG = logging.getLogger(__name__)
 
 ADDRESS_TIMEOUT_S = 10.0
 """How long a TCP connection to ``ray_address`` may take before the address counts as unreachable."""
@@ -41,6 +58,42 @@ machine (another run, a build) takes the cores first, where forkserver workers r
 On a cluster it is ``ray start``'s to set (``RAY_worker_niceness=0 ray start ...``)."""
 REPLACEMENTS_PER_REQUEST = 3
 """Replacement actors tried for one request before the batch fails."""
+CONNECT_TIMEOUT_S = 10.0
+"""How long an actor may take to connect its channel to the driver before Ray calls are used."""
+LIVENESS_POLL_S = 1.0
+"""While waiting for an answer on a channel: how often to check that the actor's node is alive."""
+
+
+def _no_delay(connection: Connection) -> None:
+    """Send small messages at once (no Nagle delay: 40 ms per answer with delayed ACKs)."""
+    sock = socket.socket(fileno=os.dup(connection.fileno()))
+    try:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    finally:
+        sock.close()
+
+
+def _connect(address: tuple[str, int], authkey: bytes, timeout_s: float) -> Connection:
+    """The actor's end of a channel: ``multiprocessing.connection.Client``, with a timeout."""
+    sock = socket.create_connection(address, timeout=timeout_s)
+    sock.setblocking(True)
+    connection = Connection(sock.detach())
+    try:
+        answer_challenge(connection, authkey)
+        deliver_challenge(connection, authkey)
+    except BaseException:
+        connection.close()
+        raise
+    _no_delay(connection)
+    return connection
+
+
+class _ActorGone(Exception):
+    """A channel closed (or its actor's serve task ended): the actor is dead."""
+
+
+class _RequestFailed(Exception):
+    """A request raised inside the actor; the argument is its traceback."""
 
 
 class _RolloutActor(EpisodeWorker):
@@ -55,6 +108,18 @@ class _RolloutActor(EpisodeWorker):
         to serialize instead of one per request argument (about 0.15 ms less per call here)."""
         return getattr(self, method)(*args)
 
+    def serve(self, address: tuple[str, int], authkey: bytes, worker: int) -> str | None:
+        """Connect to the driver's channel at ``address``, say ``worker``, then answer requests
+        on it until the driver closes it (None); the error (one line) if it cannot connect.
+        Runs in its own thread (concurrency group "channel"): ``describe`` stays callable."""
+        try:
+            connection = _connect(tuple(address), authkey, CONNECT_TIMEOUT_S)
+        except (OSError, EOFError) as error:
+            return f"{type(error).__name__}: {error}"
+        connection.send(int(worker))
+        answer_requests(connection, self)
+        return None
+
     def describe(self) -> dict:
         """``node_id`` and ``actor_id`` (Ray hex ids), ``pid`` (on its node) and the ``episodes``
         of the last reset."""
@@ -63,7 +128,7 @@ class _RolloutActor(EpisodeWorker):
                 "episodes": list(getattr(self, "_batch_episodes", []))}
 
 
-_RemoteActor = ray.remote(_RolloutActor)
+_RemoteActor = ray.remote(concurrency_groups={"channel": 1})(_RolloutActor)
 
 
 def check_reachable(address: str, timeout_s: float = ADDRESS_TIMEOUT_S) -> None:
@@ -97,10 +162,12 @@ class RayWorkers:
         A running cluster: host:port (``ray start --head`` prints it) or "auto" (the one
         ``ray start`` left on this machine); None = the Ray this process is already connected
         to, or else a new local one of its own (shut down again by ``close``).
+    channels : bool
+        Send the requests over direct sockets (default); False = Ray actor calls only.
     """
 
     def __init__(self, num_workers: int | None, task_name: str, task_overrides: dict, kp, kd,
-                 address: str | None = None):
+                 address: str | None = None, channels: bool = True):
         if address:
             check_reachable(address)
         self._owns_ray = not ray.is_initialized()
@@ -119,11 +186,21 @@ class RayWorkers:
         self._history: list[list[tuple[str, tuple]]] = [[] for _ in range(num_workers)]
         self.actors: list = []
         self.descriptions: list[dict] = []
+        self.channels: list[Connection | None] = [None] * num_workers
+        """Per actor: its socket, or None where it is called through Ray."""
+        self._serving: list = [None] * num_workers
+        self._listener = None
         self.replaced = 0
         """Actors started to replace dead ones since the pool began."""
         try:
+            if channels:
+                # Only this machine's actors with a Ray of our own: listen on loopback alone.
+                host = "127.0.0.1" if self._owns_ray and not address else ray.util.get_node_ip_address()
+                self._listener = socket.create_server((host, 0))
+                self._authkey = secrets.token_bytes(32)
             self.actors = [self._new_actor() for _ in range(num_workers)]
             self.descriptions = [self._ready(w, actor) for w, actor in enumerate(self.actors)]
+            self._open_channels(range(num_workers))
         except BaseException:
             self.close()
             raise
@@ -144,9 +221,83 @@ class RayWorkers:
         except RayActorError as error:
             raise RuntimeError(f"rollout actor {worker} could not start; the actor reported:\n{error}") from None
 
+    def _open_channels(self, workers) -> None:
+        """Have the actors ``workers`` connect their channels; those that cannot keep Ray calls."""
+        if self._listener is None:
+            return
+        waiting = {}
+        for w in workers:
+            self.channels[w] = None
+            self._serving[w] = self.actors[w].serve.options(concurrency_group="channel").remote(
+                self._listener.getsockname()[:2], self._authkey, w)
+            waiting[w] = self._serving[w]
+        deadline = time.monotonic() + CONNECT_TIMEOUT_S + 5.0
+        self._listener.settimeout(0.2)
+        while waiting and time.monotonic() < deadline:
+            try:
+                sock, _ = self._listener.accept()
+            except TimeoutError:
+                # An actor whose serve() returned could not connect (or died): Ray calls for it.
+                done, _ = ray.wait(list(waiting.values()), num_returns=len(waiting), timeout=0)
+                for w in [w for w, ref in waiting.items() if ref in done]:
+                    try:
+                        reason = ray.get(waiting.pop(w))
+                    except (RayActorError, RayTaskError) as error:
+                        reason = f"{type(error).__name__}: {str(error).splitlines()[0]}"
+                    self._serving[w] = None
+                    LOG.warning("rollout actor %d could not connect to the driver (%s); using Ray calls for it",
+                                w, reason)
+                continue
+            sock.setblocking(True)
+            connection = Connection(sock.detach())
+            try:
+                deliver_challenge(connection, self._authkey)
+                answer_challenge(connection, self._authkey)
+                _no_delay(connection)
+                w = connection.recv()
+            except (OSError, EOFError, Exception):  # not one of ours, or it died meanwhile
+                connection.close()
+                continue
+            if w in waiting:
+                del waiting[w]
+                self.channels[w] = connection
+            else:
+                connection.close()
+        for w in waiting:  # still connecting after the deadline: keep Ray calls
+            LOG.warning("rollout actor %d did not connect to the driver within %.0f s; using Ray calls for it",
+                        w, CONNECT_TIMEOUT_S)
+            self._serving[w] = None
+
     def describe(self) -> list[dict]:
         """Per actor: where it runs (``node_id``, ``pid``) and the ``episodes`` it reset last."""
         return ray.get([actor.describe.remote() for actor in self.actors])
+
+    def _send(self, worker: int, method: str, args: tuple):
+        """Send one request: on the channel (returned) or as a Ray call (its ObjectRef)."""
+        channel = self.channels[worker]
+        if channel is None:
+            return self.actors[worker].call.remote(method, args)
+        try:
+            channel.send((method, args))
+        except OSError:  # dead: the answer's recv says so
+            pass
+        return channel
+
+    def _receive(self, worker: int, sent):
+        """The answer to a request ``_send`` sent; ``RayActorError`` if the actor is gone."""
+        if not isinstance(sent, Connection):
+            return ray.get(sent)
+        serving = self._serving[worker]
+        try:
+            while not sent.poll(LIVENESS_POLL_S):
+                if ray.wait([serving], timeout=0)[0]:  # serve() ended: its node or process is gone
+                    raise _ActorGone()
+            status, value = sent.recv()
+        except (EOFError, OSError):
+            raise _ActorGone() from None
+        if status != "ok":
+            raise _RequestFailed(value)
+        return value
 
     def call(self, requests: list[tuple[int, str, tuple]]) -> list:
         """Send (worker, method, args) requests to the actors, then collect the answers in order."""
@@ -155,38 +306,57 @@ class RayWorkers:
             if method == "reset":
                 self._history[worker] = []
             self._history[worker].append((method, args))
-            ref = self.actors[worker].call.remote(method, args)
-            pending.append((worker, len(self._history[worker]), ref))
+            pending.append((worker, len(self._history[worker]), self._send(worker, method, args)))
         answers = []
-        for worker, upto, ref in pending:
+        for worker, upto, sent in pending:
             try:
-                answers.append(ray.get(ref))
-            except RayTaskError as error:  # the request itself failed: the actor is fine
+                if isinstance(sent, Connection) and sent is not self.channels[worker]:
+                    # Sent to an actor replaced since (for an earlier request of this call): again.
+                    sent = self._send(worker, *self._history[worker][upto - 1])
+                answers.append(self._receive(worker, sent))
+            except (RayTaskError, _RequestFailed) as error:  # the request itself failed: the actor is fine
                 raise RuntimeError(f"rollout actor {worker} failed:\n{error}") from None
-            except RayActorError:
+            except (RayActorError, _ActorGone):
                 answers.append(self._replace(worker, upto))
         return answers
 
     def _replace(self, worker: int, upto: int):
         """A new actor for ``worker`` that replays its first ``upto`` requests; the last answer."""
         for attempt in range(REPLACEMENTS_PER_REQUEST):
-            dead = self.actors[worker]
-            ray.kill(dead, no_restart=True)
+            self._close_channel(worker)
+            ray.kill(self.actors[worker], no_restart=True)
             actor = self.actors[worker] = self._new_actor()
             self.replaced += 1
             self.descriptions[worker] = self._ready(worker, actor)
-            refs = [actor.call.remote(method, args) for method, args in self._history[worker][:upto]]
+            self._open_channels([worker])
             try:
-                return ray.get(refs)[-1]
-            except RayTaskError as error:
+                answer = None
+                for method, args in self._history[worker][:upto]:  # one at a time: no full buffers
+                    answer = self._receive(worker, self._send(worker, method, args))
+                return answer
+            except (RayTaskError, _RequestFailed) as error:
                 raise RuntimeError(f"rollout actor {worker} failed replaying its batch:\n{error}") from None
-            except RayActorError:
+            except (RayActorError, _ActorGone):
                 time.sleep(0.1 * (attempt + 1))
         raise RuntimeError(f"rollout actor {worker}: {REPLACEMENTS_PER_REQUEST} replacements died in a row; "
                            f"the cluster is losing nodes (`ray status`)")
 
+    def _close_channel(self, worker: int) -> None:
+        channel, self.channels[worker], self._serving[worker] = self.channels[worker], None, None
+        if channel is not None:
+            try:
+                channel.send(None)
+            except OSError:
+                pass
+            channel.close()
+
     def close(self) -> None:
-        """Kill the actors; shut Ray down if this pool started it."""
+        """Close the channels, kill the actors; shut Ray down if this pool started it."""
+        for worker in range(len(self.channels)):
+            self._close_channel(worker)
+        if self._listener is not None:
+            self._listener.close()
+            self._listener = None
         for actor in self.actors:
             try:
                 ray.kill(actor, no_restart=True)
@@ -196,3 +366,4 @@ class RayWorkers:
         if self._owns_ray and ray.is_initialized():
             ray.shutdown()
             self._owns_ray = False
+

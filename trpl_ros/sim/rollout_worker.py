@@ -183,9 +183,17 @@ def serve(connection, task_name: str, task_overrides: dict, kp, kd) -> None:
     """Process entry point: answer ``(method, args)`` requests on ``connection`` until None."""
     if "torch" in sys.modules:  # never needed here; if imported anyway, keep it to one thread
         sys.modules["torch"].set_num_threads(1)
-    worker = EpisodeWorker(task_name, task_overrides, kp, kd)
+    answer_requests(connection, EpisodeWorker(task_name, task_overrides, kp, kd))
+
+
+def answer_requests(connection, worker) -> None:
+    """Answer ``(method, args)`` requests on ``connection`` with ``worker``'s methods until None
+    (or until the other end goes away); ``("ok", value)`` or ``("error", traceback)`` each."""
     while True:
-        request = connection.recv()
+        try:
+            request = connection.recv()
+        except (EOFError, OSError):  # the parent is gone
+            break
         if request is None:
             break
         method, args = request
