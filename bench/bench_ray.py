@@ -14,7 +14,8 @@ forkserver batch, one Ray batch, ...) so that the load of this shared machine hi
 - ``batch_overhead_ms``: the fixed cost per batch of each backend: median wall time of a batch
   with (almost) no physics (2 episodes, 4 control steps, replanning every step: the same 5
   round trips as the box-pushing batch) minus the median of the same batch in this process
-  (``num_workers=0``: same planning and physics, no messages).
+  (``num_workers=0``: same planning and physics, no messages); the three pools' batches
+  interleaved too.
 
 Policy: the start pose plus small fixed random weights (the arm moves a little).
 
@@ -115,13 +116,23 @@ def main() -> None:
         "load_average_1min": round(os.getloadavg()[0], 2), "goal": ">= 0.9",
     }), flush=True)
 
-    medians = {}
-    for name, kwargs in (("in_process", {"num_workers": 0}), ("forkserver", {"num_workers": 2}),
-                         ("ray", {"num_workers": 2, "backend": "ray"})):
-        with RolloutPool(tiny, **kwargs) as pool:
-            mp, policy = _mp_and_policy(pool.task, cfg.mp.num_basis, 2)
+    kinds = (("in_process", {"num_workers": 0}), ("forkserver", {"num_workers": 2}),
+             ("ray", {"num_workers": 2, "backend": "ray"}))
+    pools = {}
+    try:
+        for name, kwargs in kinds:
+            pools[name] = RolloutPool(tiny, **kwargs)
+        mp, policy = _mp_and_policy(pools["in_process"].task, cfg.mp.num_basis, 2)
+        for pool in pools.values():
             pool.run(policy, mp, 2, seed=0)
-            medians[name] = statistics.median(_batch_s(pool, mp, policy, 2, s) for s in range(args.overhead_batches))
+        overhead = {name: [] for name in pools}
+        for s in range(args.overhead_batches):  # interleaved, as the batches above
+            for name, pool in pools.items():
+                overhead[name].append(_batch_s(pool, mp, policy, 2, s))
+    finally:
+        for pool in pools.values():
+            pool.close()
+    medians = {name: statistics.median(values) for name, values in overhead.items()}
     print(json.dumps({
         "figure": "batch_overhead_ms",
         "value": round(1e3 * (medians["ray"] - medians["in_process"]), 3),
