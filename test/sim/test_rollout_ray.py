@@ -219,3 +219,40 @@ def test_without_an_address_the_pool_starts_and_stops_a_ray_of_its_own(cluster, 
     done = subprocess.run([sys.executable, "-c", code], cwd=repo_root, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert np.load(out).tobytes() == reference.returns.tobytes()
+
+
+def test_a_channel_needs_the_key_on_both_ends_and_a_silent_peer_times_out():
+    import threading
+    from multiprocessing.connection import Connection
+
+    def pair():
+        a, b = socket.socketpair()
+        return Connection(a.detach()), Connection(b.detach())
+
+    key = b"k" * 32
+    for actor_key, expected in ((key, 3), (b"x" * 32, None)):
+        driver, actor = pair()
+        got = {}
+
+        def actor_side():
+            try:
+                got["actor"] = ray_workers._handshake(actor, actor_key, b"actor", 5.0, worker=3)
+            except ConnectionError as error:
+                got["actor"] = error
+
+        thread = threading.Thread(target=actor_side)
+        thread.start()
+        try:
+            got["driver"] = ray_workers._handshake(driver, key, b"driver", 5.0)
+        except ConnectionError as error:
+            got["driver"] = error
+        thread.join()
+        if expected is None:  # each end refuses the other
+            assert isinstance(got["driver"], ConnectionError) and isinstance(got["actor"], ConnectionError), got
+        else:
+            assert got["driver"] == expected and got["actor"] == -1, got
+    driver, _silent = pair()
+    start = time.monotonic()
+    with pytest.raises(ConnectionError, match="no challenge"):
+        ray_workers._handshake(driver, key, b"driver", 0.2)
+    assert time.monotonic() - start < 2

@@ -14,8 +14,8 @@ replacement's. The batch then holds the same bytes as without the fault.
 
 Channels: Ray starts, places and replaces the actors, but the requests of a batch do not go
 through Ray's task calls. Each actor connects back to the driver over one TCP socket
-(``multiprocessing.connection``, authenticated with a random key the pool hands the actor
-through Ray; ``TCP_NODELAY``) and answers requests on it, as a forkserver worker does on its
+(``multiprocessing.connection`` framing; both ends prove, by HMAC, that they hold a random key
+the pool hands the actor through Ray, before anything is unpickled; ``TCP_NODELAY``) and answers requests on it, as a forkserver worker does on its
 pipe. A Ray call is several thread hops in the driver and in the actor (core worker, gRPC,
 task execution), each of which waits for a core on a loaded machine: about 15 ms per round
 trip against 2 to 3 ms for the socket here (2 cores, load 5). An actor that cannot reach the
@@ -31,12 +31,14 @@ import the same ``trpl_ros`` as the parent, and on a cluster every node needs it
 
 from __future__ import annotations
 
+import hmac
 import logging
 import os
 import secrets
 import socket
+import struct
 import time
-from multiprocessing.connection import Connection, answer_challenge, deliver_challenge
+from multiprocessing.connection import Connection
 
 import ray
 from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
@@ -64,27 +66,60 @@ LIVENESS_POLL_S = 1.0
 """While waiting for an answer on a channel: how often to check that the actor's node is alive."""
 
 
-def _no_delay(connection: Connection) -> None:
-    """Send small messages at once (no Nagle delay: 40 ms per answer with delayed ACKs)."""
+SEND_TIMEOUT_S = 60.0
+"""A send on a channel that blocks this long (a peer that stopped reading: a lost node) fails."""
+
+
+def _tune(connection: Connection) -> None:
+    """Send small messages at once (no Nagle delay: 40 ms per answer with delayed ACKs) and
+    give up a send that blocks for ``SEND_TIMEOUT_S``."""
     sock = socket.socket(fileno=os.dup(connection.fileno()))
     try:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, struct.pack("ll", int(SEND_TIMEOUT_S), 0))
     finally:
         sock.close()
 
 
-def _connect(address: tuple[str, int], authkey: bytes, timeout_s: float) -> Connection:
-    """The actor's end of a channel: ``multiprocessing.connection.Client``, with a timeout."""
+def _digest(authkey: bytes, nonce: bytes, side: bytes) -> bytes:
+    return hmac.new(authkey, side + nonce, "sha256").digest()
+
+
+def _handshake(connection: Connection, authkey: bytes, side: bytes, timeout_s: float, worker: int = -1) -> int:
+    """Mutual HMAC challenge on a fresh channel, before anything is unpickled from it.
+
+    Each end sends a random nonce and proves it holds ``authkey`` by answering the other's
+    (``side`` b"actor" or b"driver" keeps one answer from serving as the other). The actor also
+    says which ``worker`` it is; returns that index. ``ConnectionError`` on a wrong answer or one
+    that does not come within ``timeout_s``.
+    """
+    other = b"driver" if side == b"actor" else b"actor"
+    nonce = secrets.token_bytes(32)
+    connection.send_bytes(nonce)
+    if not connection.poll(timeout_s):
+        raise ConnectionError("no challenge from the other end")
+    theirs = connection.recv_bytes(64)
+    connection.send_bytes(struct.pack("!i", worker) + _digest(authkey, theirs + struct.pack("!i", worker), side))
+    if not connection.poll(timeout_s):
+        raise ConnectionError("no answer to the challenge")
+    answer = connection.recv_bytes(64)
+    their_worker = struct.unpack("!i", answer[:4])[0] if len(answer) == 36 else -2
+    if not hmac.compare_digest(answer[4:], _digest(authkey, nonce + answer[:4], other)):
+        raise ConnectionError("wrong key")
+    return their_worker
+
+
+def _connect(address: tuple[str, int], authkey: bytes, worker: int, timeout_s: float) -> Connection:
+    """The actor's end of a channel: connect, authenticate both ways, name ``worker``."""
     sock = socket.create_connection(address, timeout=timeout_s)
     sock.setblocking(True)
     connection = Connection(sock.detach())
     try:
-        answer_challenge(connection, authkey)
-        deliver_challenge(connection, authkey)
+        _handshake(connection, authkey, b"actor", timeout_s, worker)
     except BaseException:
         connection.close()
         raise
-    _no_delay(connection)
+    _tune(connection)
     return connection
 
 
@@ -113,10 +148,9 @@ class _RolloutActor(EpisodeWorker):
         on it until the driver closes it (None); the error (one line) if it cannot connect.
         Runs in its own thread (concurrency group "channel"): ``describe`` stays callable."""
         try:
-            connection = _connect(tuple(address), authkey, CONNECT_TIMEOUT_S)
+            connection = _connect(tuple(address), authkey, int(worker), CONNECT_TIMEOUT_S)
         except (OSError, EOFError) as error:
             return f"{type(error).__name__}: {error}"
-        connection.send(int(worker))
         answer_requests(connection, self)
         return None
 
@@ -196,7 +230,8 @@ class RayWorkers:
             if channels:
                 # Only this machine's actors with a Ray of our own: listen on loopback alone.
                 host = "127.0.0.1" if self._owns_ray and not address else ray.util.get_node_ip_address()
-                self._listener = socket.create_server((host, 0))
+                family = socket.AF_INET6 if ":" in host else socket.AF_INET
+                self._listener = socket.create_server((host, 0), family=family)
                 self._authkey = secrets.token_bytes(32)
             self.actors = [self._new_actor() for _ in range(num_workers)]
             self.descriptions = [self._ready(w, actor) for w, actor in enumerate(self.actors)]
@@ -251,11 +286,9 @@ class RayWorkers:
             sock.setblocking(True)
             connection = Connection(sock.detach())
             try:
-                deliver_challenge(connection, self._authkey)
-                answer_challenge(connection, self._authkey)
-                _no_delay(connection)
-                w = connection.recv()
-            except (OSError, EOFError, Exception):  # not one of ours, or it died meanwhile
+                w = _handshake(connection, self._authkey, b"driver", CONNECT_TIMEOUT_S)
+                _tune(connection)
+            except (OSError, EOFError):  # not one of ours, or it died meanwhile
                 connection.close()
                 continue
             if w in waiting:
