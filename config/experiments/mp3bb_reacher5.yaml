@@ -4,7 +4,8 @@
 # qvel 0:4), same gains as the two-link reacher (same motors: gear 200, armature 1).
 # trpl_ros/Reacher5Sparse-v0 (--set env.id=...) has the thesis' sparse reward built in (keep
 # env.reward: dense there: the env's own reward is already the sparse one).
-# Not benchmarked yet (issue 22 item 3's 5-link variant): a config that runs, not a tuned one.
+# Benchmarked at 5e5 env steps, 3 seeds, against PPO (docs/mp_wrapper.md, figures reacher5_dense /
+# reacher5_sparse of bench/bench_mp3.py); not tuned.
 name: mp3bb_reacher5
 seed: 0
 env:
