@@ -256,3 +256,40 @@ def test_a_channel_needs_the_key_on_both_ends_and_a_silent_peer_times_out():
     with pytest.raises(ConnectionError, match="no challenge"):
         ray_workers._handshake(driver, key, b"driver", 0.2)
     assert time.monotonic() - start < 2
+
+
+def test_a_peer_that_sends_part_of_a_handshake_message_times_out_or_is_refused():
+    # poll() says readable at the first byte; recv_bytes would then wait for the rest without
+    # end, and one such stray connection to the driver's port would stop the pool's start.
+    import struct
+    import threading
+    from multiprocessing.connection import Connection
+
+    cases = {
+        "half a length": b"\x00\x00",
+        "a length, part of the nonce": struct.pack("!i", 32) + b"n" * 5,
+        "too long": struct.pack("!i", 65) + b"n" * 65,
+        "negative length": struct.pack("!i", -7),
+        "huge length": struct.pack("!i", -1) + struct.pack("!Q", 2**40),
+    }
+    for case, sent in cases.items():
+        a, b = socket.socketpair()
+        driver, peer = Connection(a.detach()), b
+        peer.sendall(sent)
+        got = {}
+
+        def driver_side():
+            try:
+                got["driver"] = ray_workers._handshake(driver, b"k" * 32, b"driver", 0.3)
+            except (OSError, EOFError) as error:
+                got["driver"] = error
+
+        start = time.monotonic()
+        thread = threading.Thread(target=driver_side, daemon=True)
+        thread.start()
+        thread.join(10)
+        assert not thread.is_alive(), f"{case}: handshake still blocked after 10 s"
+        assert isinstance(got["driver"], ConnectionError), (case, got)
+        assert time.monotonic() - start < 5, case
+        driver.close()
+        peer.close()

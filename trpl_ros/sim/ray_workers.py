@@ -85,24 +85,42 @@ def _digest(authkey: bytes, nonce: bytes, side: bytes) -> bytes:
     return hmac.new(authkey, side + nonce, "sha256").digest()
 
 
+def _recv_within(connection: Connection, maxlength: int, timeout_s: float, missing: str) -> bytes:
+    """One ``send_bytes`` message of at most ``maxlength`` bytes, whole within ``timeout_s``, else
+    ``ConnectionError(missing)``. ``Connection.recv_bytes`` after a ``poll`` would block without
+    end on a peer that sends part of a message (one byte of its length) and then nothing."""
+    deadline = time.monotonic() + timeout_s
+    fd, size, data = connection.fileno(), None, b""
+    while True:
+        need = 4 if size is None else size
+        while len(data) < need:
+            if not connection.poll(max(deadline - time.monotonic(), 0.0)):
+                raise ConnectionError(missing)
+            chunk = os.read(fd, need - len(data))  # readable: returns at once
+            if not chunk:
+                raise EOFError("the other end closed the channel")
+            data += chunk
+        if size is not None:
+            return data
+        size, data = struct.unpack("!i", data)[0], b""
+        if not 0 <= size <= maxlength:
+            raise ConnectionError(f"bad message length {size}")
+
+
 def _handshake(connection: Connection, authkey: bytes, side: bytes, timeout_s: float, worker: int = -1) -> int:
     """Mutual HMAC challenge on a fresh channel, before anything is unpickled from it.
 
     Each end sends a random nonce and proves it holds ``authkey`` by answering the other's
     (``side`` b"actor" or b"driver" keeps one answer from serving as the other). The actor also
     says which ``worker`` it is; returns that index. ``ConnectionError`` on a wrong answer or one
-    that does not come within ``timeout_s``.
+    that does not come, whole, within ``timeout_s``.
     """
     other = b"driver" if side == b"actor" else b"actor"
     nonce = secrets.token_bytes(32)
     connection.send_bytes(nonce)
-    if not connection.poll(timeout_s):
-        raise ConnectionError("no challenge from the other end")
-    theirs = connection.recv_bytes(64)
+    theirs = _recv_within(connection, 64, timeout_s, "no challenge from the other end")
     connection.send_bytes(struct.pack("!i", worker) + _digest(authkey, theirs + struct.pack("!i", worker), side))
-    if not connection.poll(timeout_s):
-        raise ConnectionError("no answer to the challenge")
-    answer = connection.recv_bytes(64)
+    answer = _recv_within(connection, 64, timeout_s, "no answer to the challenge")
     their_worker = struct.unpack("!i", answer[:4])[0] if len(answer) == 36 else -2
     if not hmac.compare_digest(answer[4:], _digest(authkey, nonce + answer[:4], other)):
         raise ConnectionError("wrong key")
