@@ -293,3 +293,81 @@ def test_a_peer_that_sends_part_of_a_handshake_message_times_out_or_is_refused()
         assert time.monotonic() - start < 5, case
         driver.close()
         peer.close()
+
+
+def _channel_pair(monkeypatch, send_timeout_s: float):
+    """A driver and an actor end over loopback, made as the pool makes them, with small socket
+    buffers so that a few MB fill them."""
+    from multiprocessing.connection import Connection
+
+    monkeypatch.setattr(ray_workers, "SEND_TIMEOUT_S", send_timeout_s)
+    server = socket.create_server(("127.0.0.1", 0))
+    key, got = b"k" * 32, {}
+
+    def actor_side():
+        got["actor"] = ray_workers._connect(server.getsockname(), key, 0, 5.0)
+
+    import threading
+    thread = threading.Thread(target=actor_side, daemon=True)
+    thread.start()
+    sock, _ = server.accept()
+    sock.setblocking(True)
+    driver = Connection(sock.detach())
+    ray_workers._handshake(driver, key, b"driver", 5.0)
+    ray_workers._tune(driver, ray_workers.SEND_TIMEOUT_S)
+    thread.join(10)
+    server.close()
+    for end, option in ((driver, socket.SO_RCVBUF), (got["actor"], socket.SO_SNDBUF),
+                        (driver, socket.SO_SNDBUF), (got["actor"], socket.SO_RCVBUF)):
+        with socket.socket(fileno=os.dup(end.fileno())) as s:
+            s.setsockopt(socket.SOL_SOCKET, option, 64 * 1024)
+    return driver, got["actor"]
+
+
+def test_an_answer_waits_whole_for_a_driver_busy_past_the_send_timeout(monkeypatch):
+    # The driver reads answers in request order: an actor's answer may wait as long as an earlier
+    # actor (or its replacement's replay) takes. A send timeout on the actor's end gave up such
+    # an answer halfway and sent an error after it: the driver then waited without end for the
+    # rest of the first message.
+    import threading
+
+    from trpl_ros.sim.rollout_worker import answer_requests
+
+    driver, actor = _channel_pair(monkeypatch, 0.5)
+    answered = threading.Event()
+
+    class Worker:
+        def big(self):
+            answered.set()
+            return b"x" * (8 << 20)
+
+    serving = threading.Thread(target=answer_requests, args=(actor, Worker()), daemon=True)
+    serving.start()
+    driver.send(("big", ()))
+    assert answered.wait(30)
+    time.sleep(4 * ray_workers.SEND_TIMEOUT_S)  # the stimulus: the driver busy elsewhere meanwhile
+    got = {}
+    reader = threading.Thread(target=lambda: got.update(answer=driver.recv()), daemon=True)
+    reader.start()
+    reader.join(30)
+    assert not reader.is_alive(), "the driver's receive is still blocked: half an answer on the channel"
+    status, value = got["answer"]
+    assert status == "ok" and value == b"x" * (8 << 20)
+    driver.send(None)
+    serving.join(10)
+    assert not serving.is_alive()
+    driver.close()
+
+
+def test_a_request_send_that_times_out_counts_the_actor_as_gone(monkeypatch):
+    # An actor that stopped reading (a lost node): the driver's send gives up after
+    # SEND_TIMEOUT_S, possibly with part of the request out, and the channel is unusable.
+    driver, actor = _channel_pair(monkeypatch, 0.5)
+    workers = object.__new__(ray_workers.RayWorkers)
+    workers.channels, workers._serving = [driver], [None]
+    start = time.monotonic()
+    sent = workers._send(0, "run_segment", (b"x" * (8 << 20),))
+    with pytest.raises(ray_workers._ActorGone):
+        workers._receive(0, sent)
+    assert time.monotonic() - start < 20
+    actor.close()

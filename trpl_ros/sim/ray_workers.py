@@ -67,16 +67,23 @@ LIVENESS_POLL_S = 1.0
 
 
 SEND_TIMEOUT_S = 60.0
-"""A send on a channel that blocks this long (a peer that stopped reading: a lost node) fails."""
+"""A request the driver sends that blocks this long (an actor that stopped reading: a lost
+node) fails, and the actor counts as dead. The actors' answers have no such limit: the
+driver reads them in request order, so an actor's answer may rightly wait for as long as an
+earlier actor takes (or its replacement's replay), and a send given up halfway would leave
+half a message on the channel."""
 
 
-def _tune(connection: Connection) -> None:
+def _tune(connection: Connection, send_timeout_s: float | None = None) -> None:
     """Send small messages at once (no Nagle delay: 40 ms per answer with delayed ACKs) and
-    give up a send that blocks for ``SEND_TIMEOUT_S``."""
+    give up a send that blocks for ``send_timeout_s`` (None: never)."""
     sock = socket.socket(fileno=os.dup(connection.fileno()))
     try:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, struct.pack("ll", int(SEND_TIMEOUT_S), 0))
+        if send_timeout_s is not None:
+            seconds = int(send_timeout_s)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO,
+                            struct.pack("ll", seconds, int((send_timeout_s - seconds) * 1e6)))
     finally:
         sock.close()
 
@@ -305,7 +312,7 @@ class RayWorkers:
             connection = Connection(sock.detach())
             try:
                 w = _handshake(connection, self._authkey, b"driver", CONNECT_TIMEOUT_S)
-                _tune(connection)
+                _tune(connection, SEND_TIMEOUT_S)
             except (OSError, EOFError):  # not one of ours, or it died meanwhile
                 connection.close()
                 continue
@@ -330,8 +337,8 @@ class RayWorkers:
             return self.actors[worker].call.remote(method, args)
         try:
             channel.send((method, args))
-        except OSError:  # dead: the answer's recv says so
-            pass
+        except OSError:  # dead, or stopped reading (SEND_TIMEOUT_S) with part of the request out:
+            channel.close()  # unusable either way; the answer's receive says the actor is gone
         return channel
 
     def _receive(self, worker: int, sent):

@@ -198,7 +198,13 @@ def answer_requests(connection, worker) -> None:
             break
         method, args = request
         try:
-            connection.send(("ok", getattr(worker, method)(*args)))
+            answer = ("ok", getattr(worker, method)(*args))
         except Exception:  # reported to the parent, which raises it; this loop keeps serving
+            answer = ("error", traceback.format_exc())
+        try:
+            connection.send(answer)
+        except OSError:  # the parent is gone; part of the message may be out: never send after it
+            break
+        except Exception:  # the answer does not pickle (before any byte is sent): reported as above
             connection.send(("error", traceback.format_exc()))
     connection.close()
