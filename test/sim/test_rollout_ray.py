@@ -371,3 +371,29 @@ def test_a_request_send_that_times_out_counts_the_actor_as_gone(monkeypatch):
         workers._receive(0, sent)
     assert time.monotonic() - start < 20
     actor.close()
+
+
+def test_a_network_error_from_accept_does_not_stop_the_pools_start(cluster, monkeypatch):
+    # Linux accept(2) hands back a pending network error of a peer's connection (EPROTO,
+    # EHOSTUNREACH, ...) as its own; the pool skips that peer and its actors still connect.
+    import errno
+
+    real_server = socket.create_server
+
+    class Flaky:
+        def __init__(self, *args, **kwargs):
+            self._socket, self.failed = real_server(*args, **kwargs), 0
+
+        def accept(self):
+            if not self.failed:
+                self.failed += 1
+                raise OSError(errno.EPROTO, "Protocol error")
+            return self._socket.accept()
+
+        def __getattr__(self, name):
+            return getattr(self._socket, name)
+
+    monkeypatch.setattr(ray_workers.socket, "create_server", Flaky)
+    with RolloutPool(CONFIG, num_workers=2, backend="ray") as pool:
+        assert pool.ray_workers._listener.failed == 1
+        assert all(channel is not None for channel in pool.ray_workers.channels)

@@ -308,6 +308,8 @@ class RayWorkers:
                     LOG.warning("rollout actor %d could not connect to the driver (%s); using Ray calls for it",
                                 w, reason)
                 continue
+            except OSError:  # a network error on a peer's connection (Linux accept(2) returns those): skip it
+                continue
             sock.setblocking(True)
             connection = Connection(sock.detach())
             try:
