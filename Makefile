@@ -20,7 +20,7 @@ setup-sb3: setup
 # The projection's compiled kernels (numba, cached next to the source): about 20 s on a machine's
 # first use, then 1-2 s to load; done here so that no test or training step pays for it.
 warm: setup
-	@$(PY) -c "from trpl_ros.learning.projections._small_diag import warm_up; print(f'warm: projection kernels ready ({warm_up():.1f} s)')"
+	@$(PY) -c "from trpl_ros.learning.projections.trust_region_layer import warm_up; print(f'warm: projection kernels ready ({warm_up():.1f} s)')"
 
 test: warm
 	@scripts/ros_sandbox.sh $(PY) -m pytest test $(PYTEST_ARGS)

@@ -270,10 +270,9 @@ def trust_region_loss_small(kind: str, mean: torch.Tensor, cov: torch.Tensor, pr
 
 
 def warm_up() -> float:
-    """Load (or, on a machine's first use, compile: about 20 s, and some 30 s more for the
-    full-covariance kernels of ``_small_full``) every kernel of the diagonal and full CPU
-    paths, so that no training step or test pays for it; returns the seconds it took.
-    ``make test`` and ``make demo`` call it first (``make warm``)."""
+    """Load (or, on a machine's first use, compile: about 20 s) every kernel of the diagonal
+    path, so that no training step or test pays for it; returns the seconds it took.
+    ``trust_region_layer.warm_up`` (``make warm``) calls it with ``_small_full``'s."""
     import time
 
     t0 = time.perf_counter()
@@ -289,6 +288,4 @@ def warm_up() -> float:
     m = np.ones((1, 3))
     work = np.zeros(k.N_SAVE_KL * 3 + k.N_ROWS)
     k.kl_finish(np.zeros(0, dtype=np.int64), np.zeros(0), m, m, m, m.copy(), m.copy(), work)
-    from trpl_ros.learning.projections import _small_full  # the full-covariance kernels too
-    _small_full.warm_up()
     return time.perf_counter() - t0

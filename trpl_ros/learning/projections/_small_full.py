@@ -158,7 +158,7 @@ def project_small_full(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mea
 
 def warm_up() -> None:
     """Load (on a machine's first use: compile) every kernel of this path, flagged-state
-    completion included; ``_small_diag.warm_up`` (``make warm``) calls it."""
+    completion included; ``trust_region_layer.warm_up`` (``make warm``) calls it."""
     k = _kernels()
     g = torch.Generator().manual_seed(0)
     f64 = torch.float64

@@ -180,3 +180,16 @@ def project(kind: str, mean: torch.Tensor, cov: torch.Tensor, old_mean: torch.Te
     proj_mean, proj_cov, _ = project_with_stats(kind, mean, cov, old_mean, old_cov, mean_bound,
                                                 cov_bound, diag)
     return proj_mean, proj_cov
+
+
+def warm_up() -> float:
+    """Load (or, on a machine's first use, compile: about 20 s for the diagonal kernels and some
+    30 s more for the full-covariance ones) every kernel of the CPU small-batch paths, so that no
+    training step or test pays for it; returns the seconds it took. ``make test`` and
+    ``make demo`` call it first (``make warm``)."""
+    import time
+
+    t0 = time.perf_counter()
+    _small_diag.warm_up()
+    _small_full.warm_up()
+    return time.perf_counter() - t0
